@@ -1,0 +1,5 @@
+import sys
+
+from bbt.cli import main
+
+sys.exit(main())

@@ -1,0 +1,189 @@
+"""Belief nodes, the partial order of Bry & Roy, and per-vertex Pareto sets.
+
+A belief node ``n`` at a graph vertex carries the state covariance ``n.P``, the estimation
+error covariance ``n.Pt`` (the paper's ``P~``), the cost-to-come ``n.cost`` and its parent.
+``n_a`` *dominates* ``n_b`` (``n_a < n_b`` in the paper) when
+
+    n_a.cost <= n_b.cost  and  n_a.P <= n_b.P  and  n_a.Pt <= n_b.Pt
+
+in the Loewner order (``X <= Y`` iff ``Y - X`` is positive semidefinite).  The paper writes
+strict inequalities; we use non-strict ones so that a node equal to an existing one (the same
+path re-propagated, as RRG-D re-queues the nodes of every vertex it connects) is recognised
+as redundant instead of accumulating duplicates.  ``epsilon`` relaxes the covariance tests
+as in RRBT (``P_a <= P_b + epsilon I``), which prunes more aggressively; ``epsilon = 0`` is
+the exact order.  A small numerical tolerance ``tol`` (relative to the matrices' scale) makes
+the test robust to round-off between the batched and the reference propagation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates"]
+
+
+def loewner_leq(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0, tol: float = 1e-10) -> bool:
+    """True when ``X <= Y + epsilon I`` in the Loewner order (up to ``tol`` relative)."""
+    return bool(loewner_leq_batch(X[None], Y[None], epsilon, tol)[0])
+
+
+def loewner_leq_batch(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0,
+                      tol: float = 1e-10) -> np.ndarray:
+    """``X[i] <= Y[i] + epsilon I`` for stacks of matrices (k, n, n) -> (k,) bool.
+
+    The diagonal (a necessary condition) is tested first; eigenvalues only where it passes.
+    """
+    D = Y - X
+    dX = np.abs(np.diagonal(X, axis1=1, axis2=2)).max(axis=1)
+    dY = np.abs(np.diagonal(Y, axis1=1, axis2=2)).max(axis=1)
+    slack = epsilon + tol * np.maximum(np.maximum(dX, dY), 1e-300)
+    ok = (np.diagonal(D, axis1=1, axis2=2) >= -slack[:, None]).all(axis=1)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        ok[idx] = np.linalg.eigvalsh(D[idx])[:, 0] >= -slack[idx]
+    return ok
+
+
+def dominates(a: BeliefNode, b: BeliefNode, epsilon: float = 0.0, tol: float = 1e-10) -> bool:
+    """True when node ``a`` dominates node ``b`` (cost, P and P~ all no larger)."""
+    if a.cost > b.cost + tol * max(abs(b.cost), 1.0):
+        return False
+    return loewner_leq(a.P, b.P, epsilon, tol) and loewner_leq(a.Pt, b.Pt, epsilon, tol)
+
+
+def _dominance_mask(costs, Ps, Pts, c, P, Pt, epsilon, tol, *, new_dominates: bool):
+    """Vectorised dominance between one node (c, P, Pt) and stacks of nodes.
+
+    ``new_dominates=False``: which stacked nodes dominate the single one;
+    ``True``: which stacked nodes the single one dominates.
+    """
+    ctol = tol * np.maximum(np.abs(costs), 1.0) if new_dominates else tol * max(abs(c), 1.0)
+    mask = (c <= costs + ctol) if new_dominates else (costs <= c + ctol)
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return mask
+    k = idx.size
+    Pb = np.broadcast_to(P, (k, *P.shape))
+    Ptb = np.broadcast_to(Pt, (k, *Pt.shape))
+    if new_dominates:
+        ok = loewner_leq_batch(Pb, Ps[idx], epsilon, tol)
+        sub = idx[ok]
+        if sub.size:
+            ok2 = loewner_leq_batch(Ptb[: sub.size], Pts[sub], epsilon, tol)
+            sub = sub[ok2]
+    else:
+        ok = loewner_leq_batch(Ps[idx], Pb, epsilon, tol)
+        sub = idx[ok]
+        if sub.size:
+            ok2 = loewner_leq_batch(Pts[sub], Ptb[: sub.size], epsilon, tol)
+            sub = sub[ok2]
+    out = np.zeros_like(mask)
+    out[sub] = True
+    return out
+
+
+@dataclass(eq=False)
+class BeliefNode:
+    """One node of the belief tree.
+
+    ``edge`` is the id of the graph edge from the parent's vertex to this node's vertex
+    (-1 for the root); ``max_prob`` the largest collision probability along that edge.
+    """
+
+    id: int
+    vertex: int
+    P: np.ndarray
+    Pt: np.ndarray
+    cost: float
+    parent: int = -1
+    edge: int = -1
+    max_prob: float = 0.0
+    alive: bool = True
+    children: list[int] = field(default_factory=list)
+    expanded: int = 0     # how many of its vertex's out-edges it was propagated along
+
+
+class BeliefTree:
+    """All belief nodes, the Pareto set of each vertex, and AppendBelief with pruning."""
+
+    def __init__(self, epsilon: float = 0.0, tol: float = 1e-10) -> None:
+        if epsilon < 0 or not np.isfinite(epsilon):
+            raise ValueError(f"epsilon must be a finite number >= 0, got {epsilon}")
+        self.epsilon = float(epsilon)
+        self.tol = float(tol)
+        self.nodes: list[BeliefNode] = []
+        self.at_vertex: dict[int, list[int]] = {}
+        self.pruned = 0
+
+    # -- construction -------------------------------------------------------------------
+    def add_root(self, vertex: int, P: np.ndarray, Pt: np.ndarray) -> BeliefNode:
+        node = BeliefNode(id=len(self.nodes), vertex=vertex, P=P, Pt=Pt, cost=0.0)
+        self.nodes.append(node)
+        self.at_vertex.setdefault(vertex, []).append(node.id)
+        return node
+
+    def append(
+        self, vertex: int, P: np.ndarray, Pt: np.ndarray, cost: float,
+        parent: int, edge: int, max_prob: float = 0.0,
+    ) -> BeliefNode | None:
+        """AppendBelief: add the node unless an existing one at ``vertex`` dominates it.
+
+        Every existing node the new one dominates is pruned with all its descendants.
+        Returns the new node, or None when it was dominated.
+        """
+        candidate = BeliefNode(id=-1, vertex=vertex, P=P, Pt=Pt, cost=cost,
+                               parent=parent, edge=edge, max_prob=max_prob)
+        members = self.at_vertex.setdefault(vertex, [])
+        eps, tol = self.epsilon, self.tol
+        if members:
+            nodes = [self.nodes[i] for i in members]
+            costs = np.array([nd.cost for nd in nodes])
+            Ps = np.stack([nd.P for nd in nodes])
+            Pts = np.stack([nd.Pt for nd in nodes])
+            if _dominance_mask(costs, Ps, Pts, cost, P, Pt, eps, tol,
+                               new_dominates=False).any():
+                return None
+            beaten = _dominance_mask(costs, Ps, Pts, cost, P, Pt, eps, tol, new_dominates=True)
+            for j in np.flatnonzero(beaten):
+                if nodes[j].alive:
+                    self.prune(nodes[j].id)
+        candidate.id = len(self.nodes)
+        self.nodes.append(candidate)
+        members.append(candidate.id)
+        self.nodes[parent].children.append(candidate.id)
+        return candidate
+
+    def prune(self, node_id: int) -> int:
+        """Remove a node and all its descendants from the tree; returns how many."""
+        count = 0
+        stack = [node_id]
+        while stack:
+            nid = stack.pop()
+            node = self.nodes[nid]
+            if not node.alive:
+                continue
+            node.alive = False
+            self.at_vertex[node.vertex].remove(nid)
+            count += 1
+            stack.extend(node.children)
+        self.pruned += count
+        return count
+
+    # -- queries --------------------------------------------------------------------------
+    def alive_at(self, vertex: int) -> list[BeliefNode]:
+        return [self.nodes[i] for i in self.at_vertex.get(vertex, [])]
+
+    def alive_count(self) -> int:
+        return sum(len(v) for v in self.at_vertex.values())
+
+    def path_to(self, node_id: int) -> list[BeliefNode]:
+        """Nodes from the root to ``node_id``."""
+        out = []
+        nid = node_id
+        while nid >= 0:
+            node = self.nodes[nid]
+            out.append(node)
+            nid = node.parent
+        return out[::-1]

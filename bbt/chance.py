@@ -1,0 +1,367 @@
+r"""Chance-constraint evaluators: :math:`P(p_k \in \mathcal{O}) < \delta` per time step.
+
+Along a nominal trajectory the robot position at step ``k`` is Gaussian,
+:math:`p_k \sim \mathcal{N}(\mu_k, \Sigma_k)` (the 2-D position marginal of the state
+distribution), and the planner requires at every step
+
+.. math:: P(p_k \in \mathcal{O}) < \delta,
+
+where :math:`\mathcal{O}` is the collision set of an :class:`~bbt.environment.Environment`
+(obstacles and the outside of the bounds).  Two evaluators share one interface,
+:class:`ChanceConstraint`:
+
+* :class:`MonteCarloChance` -- the estimator of the BBT paper: a fixed set of standard normal
+  samples (common random numbers) is mapped through each step's Cholesky factor and the
+  fraction of samples in collision is the estimate.
+* :class:`GaussianBoundChance` -- the analytic upper bound of chance-constrained RRT
+  (Blackmore et al.; Luders, Kothari & How): per convex obstacle the probability of being
+  inside is bounded by that of the least likely face half-plane, and the obstacles' and
+  walls' bounds are added (Boole's inequality).
+
+Use :func:`make_chance` to build one by name.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.special import ndtr
+
+from bbt.environment import Environment
+
+__all__ = [
+    "ChanceConstraint",
+    "GaussianBoundChance",
+    "MonteCarloChance",
+    "METHODS",
+    "make_chance",
+    "chol2",
+]
+
+METHODS = ("monte_carlo", "gaussian_bound")
+
+
+@runtime_checkable
+class ChanceConstraint(Protocol):
+    """Per-step collision chance constraint ``P(p_k in O) < delta``."""
+
+    name: str
+    delta: float
+
+    def probabilities(
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Estimated (or bounded) collision probability per step.
+
+        Parameters
+        ----------
+        means : (S, 2) array_like
+            Position means :math:`\\mu_k`.
+        covs : (S, 2, 2) array_like
+            Position covariances :math:`\\Sigma_k` (symmetric positive semidefinite).
+        clearance : (S,) array_like, optional
+            :meth:`Environment.clearance` of each mean; lets evaluators skip steps that
+            provably cannot collide.
+
+        Returns
+        -------
+        (S,) float ndarray in [0, 1]
+        """
+        ...
+
+    def satisfied(
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``probabilities(means, covs, clearance) < delta`` as an (S,) bool array."""
+        ...
+
+
+def _check_delta(delta: float) -> float:
+    d = float(delta)
+    if not (0.0 < d < 1.0):
+        raise ValueError(f"delta must satisfy 0 < delta < 1, got {delta!r}")
+    return d
+
+
+def _check_inputs(
+    means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    mu = np.asarray(means, dtype=float)
+    if mu.ndim == 1:
+        mu = mu.reshape(1, -1)
+    if mu.ndim != 2 or mu.shape[1] != 2:
+        raise ValueError(f"means must have shape (S, 2), got {np.shape(means)}")
+    sig = np.asarray(covs, dtype=float)
+    if sig.ndim == 2:
+        sig = sig.reshape(1, 2, 2) if sig.shape == (2, 2) else sig
+    if sig.shape != (mu.shape[0], 2, 2):
+        raise ValueError(f"covs must have shape ({mu.shape[0]}, 2, 2), got {np.shape(covs)}")
+    if not (np.isfinite(mu).all() and np.isfinite(sig).all()):
+        raise ValueError("means and covs must be finite")
+    clr = None
+    if clearance is not None:
+        clr = np.asarray(clearance, dtype=float).reshape(-1)
+        if clr.shape != (mu.shape[0],):
+            raise ValueError(
+                f"clearance must have shape ({mu.shape[0]},), got {np.shape(clearance)}"
+            )
+    return mu, sig, clr
+
+
+def chol2(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Closed-form lower Cholesky factor of a stack of 2x2 PSD matrices.
+
+    For :math:`\Sigma = \begin{pmatrix} a & b \\ b & c \end{pmatrix}` (symmetrised),
+
+    .. math:: L = \begin{pmatrix} \sqrt{a} & 0 \\ b/\sqrt{a} & \sqrt{c - b^2/a} \end{pmatrix},
+
+    with the square roots' arguments clipped at 0 and ``b/sqrt(a) := 0`` when ``a = 0`` so
+    that singular (and slightly indefinite, from round-off) covariances are handled.
+
+    Parameters
+    ----------
+    covs : (S, 2, 2) ndarray
+
+    Returns
+    -------
+    l11, l21, l22 : (S,) ndarrays
+        The entries of ``L``.
+    """
+    a = covs[:, 0, 0]
+    b = 0.5 * (covs[:, 0, 1] + covs[:, 1, 0])
+    c = covs[:, 1, 1]
+    l11 = np.sqrt(np.maximum(a, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l21 = np.where(l11 > 0, b / l11, 0.0)
+    l22 = np.sqrt(np.maximum(c - l21 * l21, 0.0))
+    return l11, l21, l22
+
+
+class MonteCarloChance:
+    r"""Monte Carlo chance constraint with common random numbers (the BBT paper's check).
+
+    A fixed sample :math:`z_1, \dots, z_N \sim \mathcal{N}(0, I_2)` is drawn once from
+    ``np.random.default_rng(seed).standard_normal((samples, 2))``.  For a step with mean
+    :math:`\mu` and covariance :math:`\Sigma = L L^\top` (closed-form Cholesky,
+    :func:`chol2`) the estimate is
+
+    .. math:: \hat P = \frac{1}{N} \sum_{i=1}^N \mathbf{1}[\mu + L z_i \in \mathcal{O}].
+
+    Exact skip: with :math:`r = \max_i \|z_i\|`, every sample lies within
+    :math:`r \sqrt{\lambda_{\max}(\Sigma)}` of the mean, so a step whose clearance exceeds
+    that radius (plus a round-off margin) has :math:`\hat P = 0` without testing any point --
+    the result is identical to testing all samples.  The remaining steps are evaluated in a
+    single vectorised :meth:`Environment.in_collision` call.  Results are deterministic.
+
+    Parameters
+    ----------
+    environment : Environment
+    delta : float
+        Allowed collision probability per step, ``0 < delta < 1``.
+    samples : int
+        Number of samples ``N >= 1``.
+    seed : int
+        Seed of the fixed standard normal sample.
+    """
+
+    name = "monte_carlo"
+
+    def __init__(
+        self, environment: Environment, delta: float, samples: int = 1000, seed: int = 0
+    ) -> None:
+        self.environment = environment
+        self.delta = _check_delta(delta)
+        if int(samples) != samples or samples < 1:
+            raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+        self.samples = int(samples)
+        self.seed = seed
+        z = np.random.default_rng(seed).standard_normal((self.samples, 2))
+        z.setflags(write=False)
+        self.z = z
+        self.radius = float(np.sqrt(np.max(np.einsum("ij,ij->i", z, z))))
+
+    def __repr__(self) -> str:
+        return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
+
+    def skip_mask(self, covs: np.ndarray, clearance: np.ndarray) -> np.ndarray:
+        """(S,) bool: steps that provably have no sample in collision."""
+        l11, l21, l22 = chol2(np.asarray(covs, dtype=float))
+        return self._skip(l11, l21, l22, np.asarray(clearance, dtype=float))
+
+    def _skip(self, l11, l21, l22, clearance) -> np.ndarray:
+        # lambda_max(L L^T) in closed form, computed from L itself so that the clipping done
+        # in chol2 cannot make the bound too small.
+        a = l11 * l11
+        b = l11 * l21
+        c = l21 * l21 + l22 * l22
+        lam = 0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b)
+        reach = self.radius * np.sqrt(lam) * (1.0 + 1e-9)
+        return clearance > reach + 4.0 * self.environment.tolerance
+
+    def probabilities(
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Monte Carlo collision probability per step; see the class docstring.
+
+        Parameters
+        ----------
+        means : (S, 2) array_like
+        covs : (S, 2, 2) array_like
+        clearance : (S,) array_like, optional
+            Clearance of each mean (:meth:`Environment.clearance`); steps with clearance
+            larger than the sample reach are 0 without testing.
+
+        Returns
+        -------
+        (S,) float ndarray
+            Multiples of ``1 / samples``.
+        """
+        mu, sig, clr = _check_inputs(means, covs, clearance)
+        S = mu.shape[0]
+        prob = np.zeros(S)
+        if S == 0:
+            return prob
+        l11, l21, l22 = chol2(sig)
+        todo = np.arange(S) if clr is None else np.flatnonzero(~self._skip(l11, l21, l22, clr))
+        if todo.size == 0:
+            return prob
+        # L^T per step, so that points = z @ L^T + mu, one batched matmul: (T, N, 2).
+        lt = np.zeros((todo.size, 2, 2))
+        lt[:, 0, 0] = l11[todo]
+        lt[:, 0, 1] = l21[todo]
+        lt[:, 1, 1] = l22[todo]
+        pts = np.matmul(self.z, lt)
+        pts += mu[todo, None, :]
+        hits = self.environment.in_collision(pts)
+        prob[todo] = np.count_nonzero(hits, axis=1) / self.samples
+        return prob
+
+    def satisfied(
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(S,) bool: ``probabilities(...) < delta``."""
+        return self.probabilities(means, covs, clearance) < self.delta
+
+
+class GaussianBoundChance:
+    r"""Analytic Gaussian upper bound on the collision probability (CC-RRT).
+
+    For a convex obstacle :math:`\{p : a_j^\top p \le b_j,\ j = 1..F\}` (unit outward
+    normals; the convex hull is used for non-convex obstacles, which is conservative)
+
+    .. math::
+
+        P(p \in \text{obstacle}) \le \min_j P(a_j^\top p \le b_j)
+            = \min_j \Phi\!\left(\frac{b_j - a_j^\top \mu}{\sqrt{a_j^\top \Sigma a_j}}\right),
+
+    and each wall region (e.g. :math:`\{p_x \le x_{\min}\}`) has exactly
+    :math:`\Phi((b - a^\top \mu)/\sqrt{a^\top \Sigma a})`.  The total is the Boole sum over
+    obstacles and walls, clipped to 1.  A zero-variance direction
+    (:math:`a^\top \Sigma a = 0`) gives the indicator :math:`\mathbf{1}[a^\top \mu \le b]`.
+
+    Parameters
+    ----------
+    environment : Environment
+    delta : float
+        Allowed collision probability per step, ``0 < delta < 1``.
+
+    Notes
+    -----
+    ``clearance`` is accepted for interface compatibility and ignored: the bound is cheap
+    and, unlike the Monte Carlo estimate, never exactly zero.
+    """
+
+    name = "gaussian_bound"
+
+    def __init__(self, environment: Environment, delta: float) -> None:
+        self.environment = environment
+        self.delta = _check_delta(delta)
+        groups = list(environment.obstacle_halfplanes) + list(environment.wall_halfplanes)
+        self._a = np.concatenate([g[0] for g in groups])  # (F, 2)
+        self._b = np.concatenate([g[1] for g in groups])  # (F,)
+        self._start = np.cumsum([0] + [len(g[1]) for g in groups])[:-1]
+
+    def __repr__(self) -> str:
+        return f"GaussianBoundChance(delta={self.delta})"
+
+    def face_probabilities(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+        r"""(S, F) matrix of :math:`P(a_j^\top p \le b_j)` over all stacked faces (obstacle
+        hulls first, in order, then the four walls)."""
+        mu, sig, _ = _check_inputs(means, covs, None)
+        a, b = self._a, self._b
+        d = b[None, :] - mu @ a.T  # (S, F) signed margin b - a.mu
+        sym = 0.5 * (sig + np.swapaxes(sig, 1, 2))
+        var = (
+            sym[:, 0, 0, None] * a[:, 0] ** 2
+            + 2.0 * sym[:, 0, 1, None] * a[:, 0] * a[:, 1]
+            + sym[:, 1, 1, None] * a[:, 1] ** 2
+        )
+        sd = np.sqrt(np.maximum(var, 0.0))
+        pos = sd > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            zval = np.where(pos, d / np.where(pos, sd, 1.0), 0.0)
+        return np.where(pos, ndtr(zval), (d >= 0).astype(float))
+
+    def probabilities(
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Upper bound on the collision probability per step; see the class docstring.
+
+        Parameters
+        ----------
+        means : (S, 2) array_like
+        covs : (S, 2, 2) array_like
+        clearance : ignored
+
+        Returns
+        -------
+        (S,) float ndarray in [0, 1]
+        """
+        mu, sig, _ = _check_inputs(means, covs, clearance)
+        if mu.shape[0] == 0:
+            return np.zeros(0)
+        face = self.face_probabilities(mu, sig)
+        per_region = np.minimum.reduceat(face, self._start, axis=1)
+        return np.minimum(per_region.sum(axis=1), 1.0)
+
+    def satisfied(
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(S,) bool: ``probabilities(...) < delta``."""
+        return self.probabilities(means, covs, clearance) < self.delta
+
+
+def make_chance(
+    method: str, environment: Environment, delta: float, samples: int = 1000, seed: int = 0
+) -> ChanceConstraint:
+    """Build a chance-constraint evaluator by name.
+
+    Parameters
+    ----------
+    method : {"monte_carlo", "gaussian_bound"}
+    environment : Environment
+    delta : float
+        ``0 < delta < 1``.
+    samples : int
+        Monte Carlo sample count (``>= 1``; validated for both methods).
+    seed : int
+        Monte Carlo seed.
+
+    Returns
+    -------
+    ChanceConstraint
+
+    Raises
+    ------
+    ValueError
+        Unknown method, or invalid ``delta`` / ``samples``.
+    """
+    _check_delta(delta)
+    if int(samples) != samples or samples < 1:
+        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+    if method == "monte_carlo":
+        return MonteCarloChance(environment, delta, samples=samples, seed=seed)
+    if method == "gaussian_bound":
+        return GaussianBoundChance(environment, delta)
+    raise ValueError(f"unknown chance-constraint method {method!r}; choose one of {METHODS}")

@@ -1,0 +1,187 @@
+"""Command line: ``bbt plan``, ``bbt demo`` (also ``python -m bbt``).
+
+Exit codes: 0 solved, 1 no solution within the budget, 2 bad input (one line on stderr
+naming the file and the field, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class BadInput(Exception):
+    pass
+
+
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {s!r}") from None
+    if not v > 0 or v != v or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {s!r}")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {s!r}")
+    return v
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bbt", description="Batch Belief Trees: motion planning "
+                                "under motion and sensing uncertainty.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pp = sub.add_parser("plan", help="plan a problem file")
+    pp.add_argument("config", help="problem file (TOML)")
+    pp.add_argument("--planner", choices=["bbt", "rrbt"], default=None,
+                    help="planner (default: the file's planner.name, else bbt)")
+    pp.add_argument("--seed", type=_nonneg_int, default=0, help="sampling seed (default 0)")
+    pp.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
+                    help="wall-clock budget in seconds")
+    pp.add_argument("--samples", type=_nonneg_int, default=None, metavar="N",
+                    help="cap on the total number of samples")
+    pp.add_argument("--stop", choices=["first", "time", "exhaust"], default=None,
+                    help="first solution | time limit | exhaust samples and queues")
+    pp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a problem-file key, e.g. --set chance.delta=0.1")
+    pp.add_argument("--json", type=Path, default=None, metavar="FILE", help="write results")
+    pp.add_argument("--plot", type=Path, default=None, metavar="FILE", help="write a figure")
+    pp.add_argument("--validate", type=_nonneg_int, default=0, metavar="RUNS",
+                    help="closed-loop Monte-Carlo runs of the plan")
+    pp.add_argument("--quiet", action="store_true", help="no summary on stdout")
+
+    pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
+    pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
+    pd.add_argument("--seed", type=_nonneg_int, default=0)
+    pd.add_argument("--validate", type=_nonneg_int, default=300, metavar="RUNS")
+    return p
+
+
+def _summary(result, problem, sim=None) -> str:
+    s = result.stats
+    lines = [f"{problem.name}: {result.planner.upper()} seed {result.seed}: "
+             f"{result.status.value}"]
+    if result.best_cost is not None:
+        lines.append(f"  first solution {result.first_solution_time_s:.3f} s, "
+                     f"best cost {result.best_cost:.3f}, "
+                     f"max collision probability {result.path.max_collision_probability:.3f}"
+                     f" (delta {problem.delta})")
+    if result.note:
+        lines.append(f"  note: {result.note}")
+    lines.append(f"  {s['samples']} samples, {s['vertices']} vertices, {s['edges']} edges, "
+                 f"{s['belief_nodes']} belief nodes, {s['propagations']} propagations, "
+                 f"{s['pruned']} pruned, {result.elapsed_s:.2f} s")
+    if sim is not None:
+        lines.append(f"  validation: {sim.runs} runs, per-step collision rate max "
+                     f"{sim.collision_rate_max_step:.3f}, any collision "
+                     f"{sim.collision_rate_any:.3f}")
+    return "\n".join(lines)
+
+
+def _run_plan(args) -> int:
+    from bbt.api import plan
+    from bbt.config import ConfigError, load_problem
+
+    try:
+        problem, pc = load_problem(args.config, args.set)
+        result = plan(problem, pc, planner=args.planner, seed=args.seed, stop=args.stop,
+                      time_limit=args.time_limit, max_samples=args.samples)
+    except (ConfigError, ValueError) as exc:
+        raise BadInput(str(exc)) from None
+    sim = None
+    if args.validate and result.path is not None:
+        from bbt.simulate import simulate_plan
+
+        sim = simulate_plan(result.path, problem, runs=args.validate, seed=args.seed)
+    if not args.quiet:
+        print(_summary(result, problem, sim))
+    if args.json is not None:
+        doc = result.to_dict()
+        doc["problem"] = problem.name
+        doc["config"] = str(args.config)
+        if sim is not None:
+            doc["validation"] = sim.summary()
+        _atomic_write(args.json, json.dumps(doc, indent=1))
+    if args.plot is not None:
+        from bbt.plotting import plot_result
+
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        plot_result(result, problem, args.plot, sim=sim)
+    return EXIT_SOLVED if result else EXIT_NO_SOLUTION
+
+
+def _run_demo(args) -> int:
+    from importlib import resources
+
+    from bbt.api import plan
+    from bbt.config import load_problem
+    from bbt.plotting import plot_result
+    from bbt.simulate import simulate_plan
+
+    cfg = resources.files("bbt") / "examples" / "double_integrator_env1.toml"
+    with resources.as_file(cfg) as path:
+        problem, pc = load_problem(path)
+    print(f"bbt demo: planning {problem.name} with BBT (seed {args.seed}) ...", flush=True)
+    result = plan(problem, pc, seed=args.seed)
+    sim = None
+    if result.path is not None and args.validate:
+        sim = simulate_plan(result.path, problem, runs=args.validate, seed=args.seed)
+    print(_summary(result, problem, sim))
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    plot_result(result, problem, out / "plan.png", sim=sim)
+    plot_result(result, problem, out / "belief_tree.png", show_tree=True,
+                title=f"{problem.name}: belief tree at the first solution")
+    doc = result.to_dict()
+    if sim is not None:
+        doc["validation"] = sim.summary()
+    _atomic_write(out / "result.json", json.dumps(doc, indent=1))
+    print(f"figures and results written to {out.resolve()}/ (plan.png, belief_tree.png, "
+          "result.json)")
+    return EXIT_SOLVED if result else EXIT_NO_SOLUTION
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "plan":
+            return _run_plan(args)
+        if args.command == "demo":
+            return _run_demo(args)
+    except BadInput as exc:
+        print(f"bbt: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("bbt: interrupted", file=sys.stderr)
+        return 130
+    parser.error(f"unknown command {args.command}")
+    return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""RRG-D (Zheng & Tsiotras, Algorithm 2): a graph of nominal trajectories.
+
+Every sample ``x_rand`` is connected from its nearest vertex; if that nominal trajectory is
+obstacle-free the sample becomes a vertex, and edges are tried in *both* directions between
+it and every vertex within the RRG radius
+
+    r(n) = min(gamma * (log n / n) ** (1 / d), max_radius),
+
+(``d`` the number of sampled dimensions, at most ``max_neighbors`` of the closest).  Belief
+nodes at the vertices that gained an outgoing edge into ``x_rand`` are handed to the
+``on_queue`` callback, as the algorithm adds them to ``Q_next``.
+
+The goal enters the graph as an ordinary vertex inserted right after the start (vertex 1):
+it has no edges at first, and every later sample near it is connected to and from it like
+to any other vertex, so no special goal-biasing is needed and both planners see the same
+graph for the same samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from bbt.nearest import NearestNeighbors
+from bbt.propagation import EdgeData
+
+__all__ = ["GraphEdge", "Graph", "Sampler"]
+
+
+@dataclass(frozen=True, eq=False)
+class GraphEdge:
+    id: int
+    source: int
+    target: int
+    edge: object          # steering.base.Edge
+    data: EdgeData
+
+
+class Sampler:
+    """SampleFree: uniform in the sampling box, rejecting positions in collision.
+
+    Its random stream depends only on the seed, so every planner given the same seed sees
+    the same sequence of samples.
+    """
+
+    def __init__(self, low, high, environment, position, seed: int = 0, max_tries: int = 10_000):
+        self.low = np.asarray(low, dtype=float)
+        self.high = np.asarray(high, dtype=float)
+        self.env = environment
+        self.pos = list(position)
+        self.rng = np.random.default_rng(seed)
+        self.max_tries = max_tries
+        self.drawn = 0
+        self.rejected = 0
+
+    def __call__(self) -> np.ndarray:
+        for _ in range(self.max_tries):
+            x = self.low + (self.high - self.low) * self.rng.random(self.low.shape)
+            self.drawn += 1
+            if not self.env.in_collision(x[self.pos][None, :])[0]:
+                return x
+            self.rejected += 1
+        raise RuntimeError(
+            f"SampleFree found no free state in {self.max_tries} draws: the sampling box is "
+            "(almost) entirely inside obstacles"
+        )
+
+    @property
+    def dim(self) -> int:
+        return int(np.count_nonzero(self.high > self.low))
+
+
+class Graph:
+    """Vertices, directed edges (nominal trajectories) and RRG-D."""
+
+    def __init__(
+        self, steering, environment, model, sampler: Sampler, *,
+        gamma: float = 10.0, max_radius: float = 3.0, max_neighbors: int = 20,
+        metric_weights=None,
+    ) -> None:
+        self.steering = steering
+        self.env = environment
+        self.model = model
+        self.sampler = sampler
+        self.pos = list(model.position)
+        self.gamma = float(gamma)
+        self.max_radius = float(max_radius)
+        self.max_neighbors = int(max_neighbors)
+        self.nn = NearestNeighbors(model.n, metric_weights)
+        self.states: list[np.ndarray] = []
+        self.out: list[list[int]] = []
+        self.edges: list[GraphEdge] = []
+        self.failures: Counter[str] = Counter()
+        self.connect_calls = 0
+        self.samples = 0
+
+    # -- basic operations -----------------------------------------------------------------
+    def add_vertex(self, x: np.ndarray) -> int:
+        self.states.append(np.asarray(x, dtype=float).copy())
+        self.out.append([])
+        self.nn.add(x)
+        return len(self.states) - 1
+
+    def steer(self, xa: np.ndarray, xb: np.ndarray):
+        """Connect + ObstacleFree; returns (Edge, EdgeData) or None (failure counted)."""
+        self.connect_calls += 1
+        try:
+            edge = self.steering.connect(xa, xb)
+        except Exception as exc:  # a backend bug must not crash planning; count it
+            self.failures[f"steering_error:{type(exc).__name__}"] += 1
+            return None
+        if not edge:
+            self.failures[f"connect:{edge.reason}"] += 1
+            return None
+        pos = np.ascontiguousarray(edge.states[:, self.pos])
+        if not np.isfinite(edge.states).all():
+            self.failures["connect:non_finite"] += 1
+            return None
+        if not self.env.path_free(pos):
+            self.failures["obstacle"] += 1
+            return None
+        std = self.env.sensing_std(pos)
+        gains = np.asarray(edge.gains)
+        ti = edge.A is None and edge.B is None and "time_invariant_gains" in getattr(
+            self.steering, "capabilities", ()
+        )
+        data = EdgeData(
+            T=edge.steps, pos=pos, clearance=self.env.clearance(pos), noise_var=std * std,
+            cost=float(edge.cost), K=gains[0] if ti else gains,
+            A=edge.A, B=edge.B, G=edge.G, time_invariant=ti,
+        )
+        return edge, data
+
+    def add_edge(self, a: int, b: int, steered) -> int:
+        edge, data = steered
+        ge = GraphEdge(id=len(self.edges), source=a, target=b, edge=edge, data=data)
+        self.edges.append(ge)
+        self.out[a].append(ge.id)
+        return ge.id
+
+    def near_radius(self) -> float:
+        n = max(len(self.states), 2)
+        d = max(self.sampler.dim, 1)
+        return min(self.gamma * (math.log(n) / n) ** (1.0 / d), self.max_radius)
+
+    # -- RRG-D ---------------------------------------------------------------------------
+    def extend(self, x_rand: np.ndarray, on_queue: Callable[[int], None]) -> int | None:
+        """One iteration of Algorithm 2's loop for the sample ``x_rand``.
+
+        Returns the new vertex id, or None when the sample was not connected.
+        """
+        v_nearest, _ = self.nn.nearest(x_rand)
+        e_nearest = self.steer(self.states[v_nearest], x_rand)
+        if e_nearest is None:
+            return None
+        on_queue(v_nearest)
+        radius = self.near_radius()
+        near = [int(v) for v in self.nn.within(x_rand, radius) if v != v_nearest]
+        near = near[: max(self.max_neighbors - 1, 0)]
+        v_new = self.add_vertex(x_rand)
+        self.add_edge(v_nearest, v_new, e_nearest)
+        back = self.steer(x_rand, self.states[v_nearest])
+        if back is not None:
+            self.add_edge(v_new, v_nearest, back)
+        for v in near:
+            e = self.steer(self.states[v], x_rand)
+            if e is not None:
+                self.add_edge(v, v_new, e)
+                on_queue(v)
+            e = self.steer(x_rand, self.states[v])
+            if e is not None:
+                self.add_edge(v_new, v, e)
+        return v_new
+
+    def batch(self, m: int, on_queue: Callable[[int], None], budget: int | None = None) -> int:
+        """Draw ``m`` samples (fewer if the sample budget runs out); returns samples drawn."""
+        drawn = 0
+        for _ in range(m):
+            if budget is not None and self.samples >= budget:
+                break
+            x = self.sampler()
+            self.samples += 1
+            drawn += 1
+            self.extend(x, on_queue)
+        return drawn

@@ -1,0 +1,112 @@
+"""Linear time-invariant models ``x+ = A x + B u + G w``, ``y = C x + D(x) v``.
+
+The sensing noise ``D`` depends on where the robot is (information-rich regions); it is
+supplied by the environment, not by the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LinearModel", "double_integrator", "single_integrator"]
+
+
+@dataclass(frozen=True, eq=False)
+class LinearModel:
+    """A discrete-time linear time-invariant model.
+
+    Parameters
+    ----------
+    A : (n, n) array
+    B : (n, m) array
+    G : (n, n_w) array
+        Process-noise input, ``w ~ N(0, I)``.
+    C : (n_y, n) array
+        Measurement matrix.
+    dt : float
+        Time step in seconds.
+    position : tuple of int
+        Indices of the two workspace (x, y) coordinates in the state.
+    state_names, control_names : tuple of str
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    G: np.ndarray
+    C: np.ndarray
+    dt: float
+    position: tuple[int, int] = (0, 1)
+    state_names: tuple[str, ...] = ()
+    control_names: tuple[str, ...] = ()
+    name: str = "linear"
+
+    is_linear = True
+
+    def __post_init__(self) -> None:
+        n = self.A.shape[0]
+        if self.A.shape != (n, n):
+            raise ValueError(f"A must be square, got shape {self.A.shape}")
+        if self.B.ndim != 2 or self.B.shape[0] != n:
+            raise ValueError(f"B must have {n} rows, got shape {self.B.shape}")
+        if self.G.ndim != 2 or self.G.shape[0] != n:
+            raise ValueError(f"G must have {n} rows, got shape {self.G.shape}")
+        if self.C.ndim != 2 or self.C.shape[1] != n:
+            raise ValueError(f"C must have {n} columns, got shape {self.C.shape}")
+        if not self.dt > 0:
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        for arr in (self.A, self.B, self.G, self.C):
+            arr.setflags(write=False)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def ny(self) -> int:
+        return self.C.shape[0]
+
+    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """One step of the dynamics (noise-free when ``w`` is None); batched over rows."""
+        x_next = x @ self.A.T + u @ self.B.T
+        if w is not None:
+            x_next = x_next + w @ self.G.T
+        return x_next
+
+
+def double_integrator(
+    dt: float = 0.1, process_std: tuple[float, ...] = (0.03, 0.03, 0.02, 0.02)
+) -> LinearModel:
+    """The paper's 2-D double integrator: state (px, py, vx, vy), control (ax, ay).
+
+    ``G = sqrt(dt) diag(process_std)`` and ``C = I_4`` as in Zheng & Tsiotras, Sec. V-A.
+    """
+    A = np.eye(4)
+    A[0, 2] = A[1, 3] = dt
+    B = np.array([[dt * dt / 2, 0.0], [0.0, dt * dt / 2], [dt, 0.0], [0.0, dt]])
+    G = np.sqrt(dt) * np.diag(np.asarray(process_std, dtype=float))
+    return LinearModel(
+        A=A, B=B, G=G, C=np.eye(4), dt=dt, position=(0, 1),
+        state_names=("px", "py", "vx", "vy"), control_names=("ax", "ay"),
+        name="double_integrator",
+    )
+
+
+def single_integrator(
+    dt: float = 0.1, process_std: tuple[float, ...] = (0.03, 0.03)
+) -> LinearModel:
+    """A point robot ``x+ = x + u dt`` in as many dimensions as ``process_std`` has."""
+    d = len(process_std)
+    if d < 2:
+        raise ValueError("single_integrator needs at least 2 dimensions (x, y)")
+    return LinearModel(
+        A=np.eye(d), B=dt * np.eye(d), G=np.sqrt(dt) * np.diag(np.asarray(process_std, float)),
+        C=np.eye(d), dt=dt, position=(0, 1),
+        state_names=tuple(f"x{i}" for i in range(d)),
+        control_names=tuple(f"u{i}" for i in range(d)), name="single_integrator",
+    )

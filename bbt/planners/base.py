@@ -1,0 +1,251 @@
+"""The belief-search engine shared by every planner.
+
+BBT and RRBT differ only in *when* they sample and *which* belief nodes they expand; the
+graph (RRG-D), propagation, chance constraints and the partial order are this one engine.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bbt.belief import BeliefNode, BeliefTree
+from bbt.graph import Graph, Sampler
+from bbt.propagation import REASONS, Propagator
+
+__all__ = ["Status", "Termination", "PlannerSettings", "BeliefPlanner", "Solution"]
+
+
+class Status(enum.Enum):
+    """Outcome of a planning run; truthy only when a solution was found."""
+
+    SOLVED = "solved"
+    NO_SOLUTION = "no_solution"
+
+    def __bool__(self) -> bool:
+        return self is Status.SOLVED
+
+
+STOP_MODES = ("first", "time", "exhaust")
+
+
+@dataclass
+class Termination:
+    """When to stop (composable budgets).
+
+    ``stop``: ``"first"`` stops at the first solution, ``"time"`` runs until ``time_limit``,
+    ``"exhaust"`` runs until the sample budget is used up and both queues are empty.
+    ``time_limit`` (seconds) and ``max_samples`` always apply when set.
+    """
+
+    stop: str = "first"
+    time_limit: float | None = None
+    max_samples: int | None = 1000
+
+    def __post_init__(self) -> None:
+        if self.stop not in STOP_MODES:
+            raise ValueError(f"stop must be one of {', '.join(STOP_MODES)}, got {self.stop!r}")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise ValueError(f"time_limit must be positive, got {self.time_limit}")
+        if self.max_samples is not None and self.max_samples < 0:
+            raise ValueError(f"max_samples must be >= 0, got {self.max_samples}")
+        if self.stop == "time" and self.time_limit is None:
+            raise ValueError("stop='time' needs a time_limit")
+        if self.stop == "exhaust" and self.max_samples is None:
+            raise ValueError("stop='exhaust' needs a sample budget (max_samples)")
+
+
+@dataclass
+class PlannerSettings:
+    """Tunables shared by the planners (each with its range)."""
+
+    batch_size: int = 20            # m, samples per RRG-D batch (BBT), >= 1
+    rounds_per_batch: int = 4       # BBT: inner-loop rounds before NewBatch, >= 1
+    gamma: float = 10.0             # RRG radius constant, > 0
+    max_radius: float = 2.5         # RRG radius cap (eta), > 0
+    max_neighbors: int = 10         # cap on Near(), >= 1
+    epsilon: float = 0.0            # relaxation of the partial order (RRBT), >= 0
+    chunk: int = 256                # (node, edge) pairs per batched propagation call, >= 1
+    reexpand: bool = False          # re-propagate re-queued nodes along edges already done
+    metric_weights: list | None = None
+
+    def __post_init__(self) -> None:
+        for nm, lo in (("batch_size", 1), ("rounds_per_batch", 1), ("max_neighbors", 1),
+                       ("chunk", 1)):
+            if int(getattr(self, nm)) < lo:
+                raise ValueError(f"planner.{nm} must be >= {lo}")
+        for nm in ("gamma", "max_radius"):
+            if not getattr(self, nm) > 0:
+                raise ValueError(f"planner.{nm} must be > 0")
+        if self.epsilon < 0:
+            raise ValueError("planner.epsilon must be >= 0")
+
+
+@dataclass
+class Solution:
+    """A solution snapshot: kept even if its nodes are later pruned from the tree."""
+
+    cost: float
+    node_id: int
+    edge_ids: list[int]
+    vertex_ids: list[int]
+    time_s: float
+    propagations: int
+
+
+@dataclass
+class RunStats:
+    propagations: int = 0
+    steps: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    expansions: int = 0
+    batches: int = 0
+
+
+class BeliefPlanner:
+    """Common machinery: graph, belief tree, batched expansion, solutions, budgets."""
+
+    name = "base"
+
+    def __init__(self, problem, *, seed: int = 0, termination: Termination | None = None,
+                 settings: PlannerSettings | None = None, steering=None) -> None:
+        self.problem = problem
+        self.seed = int(seed)
+        self.term = termination or Termination()
+        self.settings = settings or PlannerSettings()
+        s = self.settings
+        self.model = problem.model
+        self.env = problem.environment
+        self.steering = steering if steering is not None else problem.make_steering()
+        self.chance = problem.make_chance()
+        self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
+                               self.model.position, seed=self.seed)
+        self.graph = Graph(self.steering, self.env, self.model, self.sampler,
+                           gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
+                           metric_weights=s.metric_weights)
+        self.tree = BeliefTree(epsilon=s.epsilon)
+        self.prop = Propagator(self.model, problem.R, self.chance)
+        self.stats = RunStats()
+        self.v_start = self.graph.add_vertex(problem.x0)
+        self.v_goal = self.graph.add_vertex(problem.goal.state)
+        self.root = self.tree.add_root(self.v_start, problem.P0, problem.Pt0)
+        pos = list(self.model.position)
+        p0 = self.chance.probabilities(problem.x0[pos][None], problem.P0[np.ix_(pos, pos)][None],
+                                       self.env.clearance(problem.x0[pos][None]))[0]
+        self.start_prob = float(p0)
+        self.best: Solution | None = None
+        self.trace: list[tuple[float, float]] = []
+        self.first_solution_time: float | None = None
+        self.first_solution_propagations: int | None = None
+        self.interrupted = False
+        self._t0 = 0.0
+
+    # -- budgets ----------------------------------------------------------------------------
+    def elapsed(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def out_of_time(self) -> bool:
+        return self.term.time_limit is not None and self.elapsed() >= self.term.time_limit
+
+    def samples_left(self) -> bool:
+        return self.term.max_samples is None or self.graph.samples < self.term.max_samples
+
+    def should_stop(self) -> bool:
+        """Terminate: the stop mode's condition or a budget is met."""
+        if self.interrupted or self.out_of_time():
+            return True
+        return self.term.stop == "first" and self.best is not None
+
+    # -- the expansion step ------------------------------------------------------------------
+    def expand(self, nodes: list[BeliefNode]) -> list[BeliefNode]:
+        """Propagate each alive node along every outgoing edge of its vertex, append results.
+
+        Out-edges are only ever appended to a vertex, and propagation is deterministic, so a
+        node that RRG-D re-queues (its vertex gained an edge) is propagated only along the
+        edges it has not been propagated along yet: along the old ones it would reproduce
+        nodes that are already in the tree or were already rejected.  ``reexpand=True``
+        re-propagates along all of them, literally as Algorithm 1 reads.
+
+        All (node, edge) pairs are propagated in batched calls of ``settings.chunk`` pairs;
+        the results are appended in node order (least cost first), skipping those whose
+        source node was pruned meanwhile.  Returns the nodes that were added.
+        """
+        pairs: list[tuple[BeliefNode, int]] = []
+        first = 0
+        for nd in nodes:
+            if nd.alive:
+                out = self.graph.out[nd.vertex]
+                if not self.settings.reexpand:
+                    first = nd.expanded
+                pairs.extend((nd, eid) for eid in out[first:])
+                nd.expanded = len(out)
+        added: list[BeliefNode] = []
+        chunk = self.settings.chunk
+        for start in range(0, len(pairs), chunk):
+            part = [p for p in pairs[start:start + chunk] if p[0].alive]
+            if not part:
+                continue
+            edges = [self.graph.edges[eid].data for _, eid in part]
+            res = self.prop.batch(np.stack([nd.P for nd, _ in part]),
+                                  np.stack([nd.Pt for nd, _ in part]), edges)
+            self.stats.propagations += len(part)
+            self.stats.steps += res.steps
+            for i, (nd, eid) in enumerate(part):
+                if not res.ok[i]:
+                    self.stats.rejected[REASONS[int(res.reason[i])]] += 1
+                    continue
+                if not nd.alive:
+                    continue
+                ge = self.graph.edges[eid]
+                new = self.tree.append(ge.target, res.P[i], res.Pt[i], nd.cost + res.cost[i],
+                                       parent=nd.id, edge=eid, max_prob=float(res.max_prob[i]))
+                if new is None:
+                    self.stats.rejected["dominated"] += 1
+                    continue
+                added.append(new)
+                if ge.target == self.v_goal:
+                    self._consider_solution(new)
+            if self.out_of_time() or self.interrupted:
+                break
+        self.stats.expansions += sum(1 for nd in nodes if nd.alive)
+        return added
+
+    def _consider_solution(self, node: BeliefNode) -> None:
+        if self.best is not None and node.cost >= self.best.cost:
+            return
+        path = self.tree.path_to(node.id)
+        sol = Solution(cost=node.cost, node_id=node.id, edge_ids=[p.edge for p in path[1:]],
+                       vertex_ids=[p.vertex for p in path], time_s=self.elapsed(),
+                       propagations=self.stats.propagations)
+        if self.best is None:
+            self.first_solution_time = sol.time_s
+            self.first_solution_propagations = sol.propagations
+        self.best = sol
+        self.trace.append((sol.time_s, sol.cost))
+
+    def queue_vertex(self, queue, vertex: int) -> None:
+        """RRG-D's ``Q <- Q U v.N``: the vertex's alive nodes enter ``queue`` (a dict)."""
+        for nid in self.tree.at_vertex.get(vertex, ()):
+            queue[nid] = None
+
+    # -- running -------------------------------------------------------------------------------
+    def solve(self):
+        """Plan until the termination condition; returns a :class:`bbt.result.PlanResult`."""
+        from bbt.result import PlanResult
+
+        self._t0 = time.perf_counter()
+        if self.start_prob >= self.chance.delta:
+            return PlanResult.from_planner(self, note="the start belief violates the chance "
+                                           f"constraint (P = {self.start_prob:.3g})")
+        try:
+            self._run()
+        except KeyboardInterrupt:
+            self.interrupted = True
+        return PlanResult.from_planner(self)
+
+    def _run(self) -> None:  # pragma: no cover - implemented by subclasses
+        raise NotImplementedError

@@ -1,0 +1,50 @@
+"""Batch Belief Trees (Zheng & Tsiotras, Algorithm 1).
+
+Exploration adds batches of ``m`` samples with RRG-D; exploitation propagates *every* node
+of ``Q_current`` once along all outgoing edges (least cost first), collecting the new
+non-dominated nodes in ``Q_next`` for the next round instead of searching exhaustively.
+
+``NewBatch`` holds after ``rounds_per_batch`` rounds of the inner loop, or at once when
+``Q_next`` is empty (and samples remain); ``Terminate`` is the :class:`Termination`.  When
+``Q_next`` is empty and a batch brings no node into it (no new edge leaves a vertex that
+has beliefs), further batches are drawn until one does or the sample budget is spent.
+"""
+
+from __future__ import annotations
+
+from bbt.planners.base import BeliefPlanner
+
+__all__ = ["BBT"]
+
+
+class BBT(BeliefPlanner):
+    """The Batch Belief Tree planner."""
+
+    name = "bbt"
+
+    def _new_batch(self, q_next: dict) -> None:
+        self.stats.batches += 1
+        self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
+                         budget=self.term.max_samples)
+
+    def _run(self) -> None:
+        q_next: dict[int, None] = {}
+        self._new_batch(q_next)
+        q_current, q_next = q_next, {}
+        rounds = 0
+        while q_current:
+            nodes = [self.tree.nodes[i] for i in q_current if self.tree.nodes[i].alive]
+            nodes.sort(key=lambda nd: nd.cost)            # Pop: least cost first
+            for nd in self.expand(nodes):
+                q_next[nd.id] = None
+            rounds += 1
+            if self.should_stop():
+                return
+            if self.samples_left() and (rounds >= self.settings.rounds_per_batch or not q_next):
+                self._new_batch(q_next)
+                rounds = 0
+            while not any(self.tree.nodes[i].alive for i in q_next) and self.samples_left():
+                if self.should_stop():
+                    return
+                self._new_batch(q_next)
+            q_current, q_next = q_next, {}

@@ -1,0 +1,265 @@
+r"""Covariance propagation along edges (Zheng & Tsiotras, Sec. IV), batched.
+
+Along an edge with nominal ``(x_bar_k, u_bar_k)`` and error dynamics
+``x_{k+1} = A_k x_k + B_k u_k + G_k w_k``, ``y_k = C_k x_k + D_k v_k``, the Kalman filter and
+the feedback ``u_k = u_bar_k + K_k x_hat_k`` give, for ``k = 1..T``:
+
+.. math::
+
+    \tilde P_{k^-} &= A_{k-1} \tilde P_{k-1} A_{k-1}^T + G_{k-1} G_{k-1}^T \\
+    L_k &= \tilde P_{k^-} C_k^T (C_k \tilde P_{k^-} C_k^T + D_k D_k^T)^{-1} \\
+    \tilde P_k &= (I - L_k C_k) \tilde P_{k^-} \\
+    \hat P_k &= (A_{k-1} + B_{k-1} K_{k-1}) \hat P_{k-1} (A_{k-1} + B_{k-1} K_{k-1})^T
+               + L_k C_k \tilde P_{k^-} \\
+    P_k &= \hat P_k + \tilde P_k
+
+with ``P^_0 = P_0 - P~_0`` at the edge's start.  ``D_k = sigma(x_bar_k) I`` where ``sigma`` is
+the sensing noise of the environment at the nominal state (information-rich regions).
+
+Edge cost of a belief: ``E[sum_k u_k' R u_k]`` under the policy.  Since ``E[x_hat_k] = 0``,
+
+.. math::  E[u_k^T R u_k] = \bar u_k^T R \bar u_k + \mathrm{tr}(K_k^T R K_k \hat P_k),
+
+so the cost added to a node is the steering backend's nominal cost (which already holds
+``dt sum u_bar' R u_bar``, plus its time term) plus ``dt sum_{k=0}^{T-1} tr(K_k' R K_k P^_k)``
+(both sums scaled by ``dt``, approximating ``E int u' R u dt``).
+
+The chance constraint is checked at every step ``k = 1..T`` on the position marginal of
+``N(x_bar_k, P_k)``.  :func:`propagate_batch` runs the recursion for many (belief, edge)
+pairs at once as stacked arrays; :func:`propagate_reference` is the plain per-pair loop
+(kept for tests, and used to record the full belief sequence of the returned plan).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["EdgeData", "BatchResult", "PathBeliefs", "propagate_batch", "propagate_reference"]
+
+# Reasons an edge propagation is rejected (counted in the plan's stats).
+OK, CHANCE, NON_FINITE = 0, 1, 2
+REASONS = {OK: "ok", CHANCE: "chance_constraint", NON_FINITE: "non_finite_covariance"}
+_BLOWUP = 1e12
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeData:
+    """Everything the belief layer needs about one graph edge, precomputed once.
+
+    ``A``, ``B``, ``G``, ``K`` are (T, ...) sequences, or None for the model's constants
+    (``K_const`` then holds the constant gain).  ``noise_var[k]`` is the sensing variance at
+    nominal state ``k`` and ``clearance[k]`` its distance to the nearest obstacle.
+    """
+
+    T: int
+    pos: np.ndarray
+    clearance: np.ndarray
+    noise_var: np.ndarray
+    cost: float
+    K: np.ndarray
+    A: np.ndarray | None = None
+    B: np.ndarray | None = None
+    G: np.ndarray | None = None
+    time_invariant: bool = True
+
+
+@dataclass
+class BatchResult:
+    """Result of :func:`propagate_batch` for N pairs (in the input order)."""
+
+    ok: np.ndarray          # (N,) bool
+    P: np.ndarray           # (N, n, n) final state covariance
+    Pt: np.ndarray          # (N, n, n) final estimation-error covariance
+    cost: np.ndarray        # (N,) cost added along the edge (nominal + feedback)
+    max_prob: np.ndarray    # (N,) largest collision probability over the edge's steps
+    reason: np.ndarray      # (N,) int reason code (OK, CHANCE, NON_FINITE)
+    steps: int              # total covariance steps computed
+
+
+@dataclass
+class PathBeliefs:
+    """The belief sequence along one edge (or a concatenated path) from the reference."""
+
+    P: np.ndarray       # (T+1, n, n)
+    Pt: np.ndarray      # (T+1, n, n)
+    Phat: np.ndarray    # (T+1, n, n)
+    L: np.ndarray       # (T, n, ny) Kalman gains of steps 1..T
+    probs: np.ndarray   # (T+1,) collision probability at each step (probs[0] = 0, not checked)
+    cost: float         # cost added along the edge
+
+
+class Propagator:
+    """Batched belief propagation for one problem (model, controller R, chance constraint)."""
+
+    def __init__(self, model, R: np.ndarray, chance) -> None:
+        self.model = model
+        self.R = np.asarray(R, dtype=float)
+        self.dtR = model.dt * self.R        # the feedback-cost weight, see module docstring
+        self.chance = chance
+        self.pos = list(model.position)
+        self.GG = model.G @ model.G.T
+        self.C = np.asarray(model.C, dtype=float)
+        self.n = model.n
+        self.ny = self.C.shape[0]
+
+    # ------------------------------------------------------------------------------------
+    def batch(self, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]) -> BatchResult:
+        return propagate_batch(self, P0, Pt0, edges)
+
+    def reference(self, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData) -> PathBeliefs:
+        return propagate_reference(self, P0, Pt0, edge)
+
+
+def _sym(X: np.ndarray) -> np.ndarray:
+    return 0.5 * (X + np.swapaxes(X, -1, -2))
+
+
+def propagate_batch(
+    prop: Propagator, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]
+) -> BatchResult:
+    """Propagate N beliefs ``(P0[i], Pt0[i])`` along ``edges[i]`` at once.
+
+    Pairs are ordered by edge length so that the pairs still active at step ``k`` form a
+    prefix of the stacked arrays; every step is a handful of batched matrix products.
+    """
+    N = len(edges)
+    n, ny = prop.n, prop.ny
+    out_P = np.empty((N, n, n))
+    out_Pt = np.empty((N, n, n))
+    cost = np.array([e.cost for e in edges], dtype=float)
+    if N == 0:
+        return BatchResult(np.zeros(0, bool), out_P, out_Pt, cost, np.zeros(0), np.zeros(0, int), 0)
+    Ts = np.array([e.T for e in edges])
+    order = np.argsort(-Ts, kind="stable")
+    Ts_sorted = Ts[order]
+    Tmax = int(Ts_sorted[0])
+    Pt = np.array(Pt0, dtype=float)[order]
+    Ph = np.array(P0, dtype=float)[order] - Pt
+    sorted_edges = [edges[i] for i in order]
+
+    # Stacked per-step data, padded to Tmax.
+    noise_var = np.zeros((N, Tmax + 1))
+    pos = np.zeros((N, Tmax + 1, 2))
+    clear = np.full((N, Tmax + 1), np.inf)
+    for j, e in enumerate(sorted_edges):
+        noise_var[j, : e.T + 1] = e.noise_var
+        pos[j, : e.T + 1] = e.pos
+        clear[j, : e.T + 1] = e.clearance
+    tv = not all(e.time_invariant for e in sorted_edges)
+    R = prop.dtR
+    if tv:
+        m = R.shape[0]
+        A = np.zeros((N, Tmax, n, n))
+        B = np.zeros((N, Tmax, n, m))
+        K = np.zeros((N, Tmax, m, n))
+        GG = np.broadcast_to(prop.GG, (N, Tmax, n, n)).copy()
+        for j, e in enumerate(sorted_edges):
+            A[j, : e.T] = prop.model.A if e.A is None else e.A
+            B[j, : e.T] = prop.model.B if e.B is None else e.B
+            K[j, : e.T] = e.K
+            if e.G is not None:
+                GG[j, : e.T] = e.G @ np.swapaxes(e.G, -1, -2)
+        Acl = A + B @ K
+        KRK = np.swapaxes(K, -1, -2) @ R @ K
+    else:
+        Kc = sorted_edges[0].K
+        A_c = prop.model.A
+        Acl_c = A_c + prop.model.B @ Kc
+        KRK_c = Kc.T @ R @ Kc
+        GG_c = prop.GG
+    C = prop.C
+    eye_ny = np.eye(ny)
+
+    # Keep every step's position-marginal covariance for one vectorised chance check.
+    pcov = np.zeros((N, Tmax + 1, 2, 2))
+    ix = np.ix_(prop.pos, prop.pos)
+    fb_cost = np.zeros(N)
+    bad = np.zeros(N, dtype=bool)
+    steps = 0
+    active = N
+    for k in range(Tmax):
+        while active > 0 and Ts_sorted[active - 1] <= k:
+            active -= 1
+        a = active
+        steps += a
+        Pt_a, Ph_a = Pt[:a], Ph[:a]
+        if tv:
+            Ak, Aclk, GGk = A[:a, k], Acl[:a, k], GG[:a, k]
+            fb_cost[:a] += np.einsum("bij,bji->b", KRK[:a, k], Ph_a)
+        else:
+            Ak, Aclk, GGk = A_c, Acl_c, GG_c
+            fb_cost[:a] += np.einsum("ij,bji->b", KRK_c, Ph_a)
+        Pm = Ak @ Pt_a @ np.swapaxes(Ak, -1, -2) + GGk
+        CPm = C @ Pm
+        S = CPm @ C.T + noise_var[:a, k + 1, None, None] * eye_ny
+        LT = np.linalg.solve(S, CPm)               # (a, ny, n) = L'
+        LCPm = np.swapaxes(LT, -1, -2) @ CPm       # L C Pm
+        Pt[:a] = _sym(Pm - LCPm)
+        Ph[:a] = _sym(Aclk @ Ph_a @ np.swapaxes(Aclk, -1, -2) + LCPm)
+        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
+    P_end = Ph + Pt
+    finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
+    finite &= np.abs(P_end).max(axis=(1, 2), initial=0.0) < _BLOWUP
+    bad |= ~finite
+
+    # Chance constraint at steps 1..T of every pair, in one call.
+    ks = np.arange(Tmax + 1)[None, :]
+    mask = (ks >= 1) & (ks <= Ts_sorted[:, None])
+    mask &= ~bad[:, None]
+    probs = np.zeros((N, Tmax + 1))
+    if mask.any():
+        probs[mask] = prop.chance.probabilities(pos[mask], pcov[mask], clear[mask])
+    max_prob = probs.max(axis=1)
+    viol = (probs >= prop.chance.delta).any(axis=1)
+    reason = np.where(bad, NON_FINITE, np.where(viol, CHANCE, OK))
+
+    inv = np.empty(N, dtype=int)
+    inv[order] = np.arange(N)
+    out_P = P_end[inv]
+    out_Pt = Pt[inv]
+    reason = reason[inv]
+    return BatchResult(
+        ok=reason == OK, P=out_P, Pt=out_Pt, cost=cost + fb_cost[inv],
+        max_prob=max_prob[inv], reason=reason, steps=int(steps),
+    )
+
+
+def propagate_reference(
+    prop: Propagator, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData
+) -> PathBeliefs:
+    """Plain per-pair loop of the recursion above, step by step (reference/recording)."""
+    model = prop.model
+    T, n = edge.T, prop.n
+    C = prop.C
+    ny = C.shape[0]
+    P = np.zeros((T + 1, n, n))
+    Pt = np.zeros((T + 1, n, n))
+    Ph = np.zeros((T + 1, n, n))
+    L = np.zeros((T, n, ny))
+    Pt[0] = Pt0
+    Ph[0] = P0 - Pt0
+    P[0] = P0
+    cost = float(edge.cost)
+    for k in range(T):
+        A = model.A if edge.A is None else edge.A[k]
+        B = model.B if edge.B is None else edge.B[k]
+        K = edge.K if edge.time_invariant else edge.K[k]
+        G = model.G if edge.G is None else edge.G[k]
+        cost += float(np.trace(K.T @ prop.dtR @ K @ Ph[k]))
+        Pm = A @ Pt[k] @ A.T + G @ G.T
+        S = C @ Pm @ C.T + edge.noise_var[k + 1] * np.eye(ny)
+        Lk = Pm @ C.T @ np.linalg.inv(S)
+        L[k] = Lk
+        Pt[k + 1] = (np.eye(n) - Lk @ C) @ Pm
+        Acl = A + B @ K
+        Ph[k + 1] = Acl @ Ph[k] @ Acl.T + Lk @ C @ Pm
+        P[k + 1] = Ph[k + 1] + Pt[k + 1]
+    ix = np.ix_(prop.pos, prop.pos)
+    probs = np.zeros(T + 1)
+    if T > 0:
+        probs[1:] = prop.chance.probabilities(
+            edge.pos[1:], np.array([Pk[ix] for Pk in P[1:]]), edge.clearance[1:]
+        )
+    return PathBeliefs(P=P, Pt=Pt, Phat=Ph, L=L, probs=probs, cost=cost)

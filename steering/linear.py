@@ -1,0 +1,432 @@
+"""Closed-form minimum-energy steering for discrete linear time-invariant models.
+
+For ``x_{k+1} = A x_k + B u_k`` and a horizon of ``T`` steps, the controls of least
+energy ``sum_k u_k' R u_k`` that move ``x_a`` to ``x_b`` are, with the weighted
+reachability Gramian
+
+    W_T = sum_{k=0}^{T-1} A^{T-1-k} B R^{-1} B' (A')^{T-1-k}
+
+and ``d = x_b - A^T x_a`` (the offset the controls must produce),
+
+    lambda = W_T^{-1} d,    u_k = R^{-1} B' (A')^{T-1-k} lambda,    energy = d' W_T^{-1} d.
+
+Numerics.  Writing ``R = L L'``, ``S = L'^{-1}`` and ``C_T = [A^{T-1} B S, ..., A B S, B S]``
+(so that ``W_T = C_T C_T'``) with the SVD ``C_T = U diag(sigma) V'``,
+
+    c = diag(1/sigma) U' d,    energy = |c|^2,    u = (I_T kron S) V c,
+
+the least-norm solution of ``C_T w = d`` mapped back to ``u``.  Its error grows at most
+like ``cond(C_T) = sqrt(cond(W_T))``, whereas going through ``W_T^{-1}`` costs a factor
+``cond(W_T)``, and the Gramian of an unstable ``A`` becomes ill-conditioned as ``T`` grows.
+
+The nominal states have the closed form ``x_k = A^k x_a + sum_{j<k} A^{k-1-j} B u_j``, one
+product with the block lower-triangular Toeplitz matrix ``Gamma[k, j] = A^{k-1-j} B``
+(horizon-independent: a horizon-``T`` edge uses its leading block).  The equivalent
+``x_k = A^k x_a + W_k (A')^{T-k} lambda`` (from ``(A')^{T-1-j} = (A')^{k-1-j} (A')^{T-k}``)
+is not used: for unstable ``A`` its two terms are huge and cancel (an error of order
+``eps |W_k| |lambda|``), whereas ``Gamma u`` reproduces a forward simulation of the
+controls to rounding.
+
+Everything that does not depend on ``x_a, x_b`` (matrix powers, ``Gamma``, the SVD
+factors of every ``C_T``) is computed once in ``__init__``, so choosing the horizon is a
+single vectorised evaluation over every candidate ``T`` and ``connect`` costs a handful of
+matrix-vector products.  Memory is ``O(max_steps^2 n m)`` floats (about 1 MB for the
+double integrator with 100 steps).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+
+import numpy as np
+
+from .base import ConnectFailure, Edge, SteeringError
+from .gains import lqr_gain
+
+__all__ = ["ClosedFormLinear", "controllability_index"]
+
+# A Gramian whose condition number exceeds this is treated as numerically singular.
+_MAX_GRAMIAN_COND = 1e13
+# Relative tolerance on the end of the simulated edge == x_b before it is snapped.
+_REACH_RTOL = 1e-8
+
+
+def controllability_index(A: np.ndarray, B: np.ndarray) -> int | None:
+    """Smallest ``T`` with ``rank [B, A B, ..., A^{T-1} B] = n``; ``None`` if uncontrollable.
+
+    Parameters
+    ----------
+    A : (n, n) array
+    B : (n, m) array
+
+    Returns
+    -------
+    int or None
+        The controllability index (``1 <= T <= n``), or ``None`` when ``(A, B)`` is not
+        controllable (by Cayley-Hamilton, rank deficiency at ``T = n`` is final).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n = A.shape[0]
+    blocks = []
+    AkB = B
+    for T in range(1, n + 1):
+        blocks.append(AkB)
+        if np.linalg.matrix_rank(np.hstack(blocks)) == n:
+            return T
+        AkB = A @ AkB
+    return None
+
+
+def _as_int(value, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise SteeringError(f"{what} must be an int, got {value!r}")
+    return int(value)
+
+
+def _weight_matrix(value, size: int, what: str, *, definite: bool) -> np.ndarray:
+    """Validate a symmetric weight: None -> identity, scalar -> scalar * identity."""
+    if value is None:
+        return np.eye(size)
+    try:
+        M = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SteeringError(f"{what} must be a numeric ({size}, {size}) array") from exc
+    if M.ndim == 0:
+        M = float(M) * np.eye(size)
+    if M.shape != (size, size):
+        raise SteeringError(f"{what} must have shape ({size}, {size}), got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise SteeringError(f"{what} must be finite")
+    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(M).max())):
+        raise SteeringError(f"{what} must be symmetric")
+    M = 0.5 * (M + M.T)
+    eig_min = float(np.linalg.eigvalsh(M).min())
+    scale = max(1.0, float(np.abs(M).max()))
+    if definite and not eig_min > 1e-12 * scale:
+        raise SteeringError(f"{what} must be positive definite (smallest eigenvalue {eig_min:g})")
+    if not definite and eig_min < -1e-12 * scale:
+        raise SteeringError(
+            f"{what} must be positive semidefinite (smallest eigenvalue {eig_min:g})"
+        )
+    return M
+
+
+class ClosedFormLinear:
+    """Analytic minimum-energy steering with a steady-state LQR policy (linear LTI models).
+
+    ``connect(x_a, x_b)`` returns the least-energy controls that reach ``x_b`` exactly in
+    ``T`` steps, the nominal states and the steady-state LQR gain ``K`` (``u = u_bar + K x``,
+    the sign convention of :func:`steering.gains.lqr_gain`) repeated over the edge.
+
+    The edge cost is ``Edge.cost = dt * energy + time_weight * T * dt`` with
+    ``energy = sum_k u_k' R u_k = d' W_T^{-1} d`` (``dt * energy`` approximates the
+    continuous-time effort ``int u' R u dt``, so costs do not change with the step size).
+    With ``horizon="optimal"`` the horizon is the ``T`` in ``[min_steps, max_steps]``
+    minimising that cost (ties go to the smallest ``T``), the minimum-energy-plus-time rule
+    of kinodynamic RRT*: pure minimum energy would keep favouring longer horizons, while
+    adding time makes costs of concatenated edges comparable.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Anything with ``A`` (n, n), ``B`` (n, m) and ``dt`` attributes.
+    R : (m, m) array or float, optional
+        Positive-definite control-cost matrix (a scalar means ``R * I``); default identity.
+        Used both for the energy and for the LQR gain.
+    Q : (n, n) array or float, optional
+        Positive-semidefinite LQR state weight of the feedback gain; default identity.
+    time_weight : float, optional
+        Weight (>= 0) of the duration ``T * dt`` in the cost; default 1.
+    horizon : "optimal" or int, optional
+        ``"optimal"`` (default) picks ``T`` by the rule above; a positive int fixes it (it must
+        be at least the controllability index, ``min_steps``/``max_steps`` are then unused).
+    min_steps : int, optional
+        Shortest horizon considered; default (and minimum allowed) is the controllability
+        index, the smallest ``T`` for which ``W_T`` is nonsingular.
+    max_steps : int, optional
+        Longest horizon considered; default 100.
+
+    Raises
+    ------
+    SteeringError
+        For a model without linear matrices, wrong shapes, non-finite entries, a ``R`` that
+        is not positive definite, a negative ``time_weight``, an uncontrollable ``(A, B)``,
+        a bad ``horizon``, ``min_steps`` below the controllability index or
+        ``max_steps < min_steps``.
+
+    Attributes
+    ----------
+    name : str
+        ``"closed_form"``.
+    capabilities : frozenset of str
+        ``{"linear", "exact", "time_invariant_gains"}``.
+    model, R, Q, time_weight, horizon, min_steps, max_steps
+        The (validated) configuration.
+    K : (m, n) array
+        Steady-state LQR gain used on every step.
+    controllability_index : int
+        Smallest ``T`` with a nonsingular Gramian.
+    """
+
+    name = "closed_form"
+    capabilities = frozenset({"linear", "exact", "time_invariant_gains"})
+
+    def __init__(
+        self,
+        model,
+        R=None,
+        Q=None,
+        time_weight: float = 1.0,
+        horizon: str | int = "optimal",
+        min_steps: int | None = None,
+        max_steps: int = 100,
+    ) -> None:
+        A, B, dt = self._check_model(model)
+        n, m = B.shape
+        self.model = model
+        self.n, self.m, self.dt = n, m, dt
+        self.R = _weight_matrix(R, m, "R", definite=True)
+        self.Q = _weight_matrix(Q, n, "Q", definite=False)
+
+        if isinstance(time_weight, bool) or not isinstance(time_weight, numbers.Real):
+            raise SteeringError(f"time_weight must be a real number, got {time_weight!r}")
+        if not (np.isfinite(time_weight) and time_weight >= 0):
+            raise SteeringError(f"time_weight must be finite and >= 0, got {time_weight!r}")
+        self.time_weight = float(time_weight)
+
+        index = controllability_index(A, B)
+        if index is None:
+            raise SteeringError(
+                "the pair (A, B) is not controllable: the reachability Gramian is singular "
+                "for every horizon"
+            )
+        self.controllability_index = index
+
+        if min_steps is None:
+            min_steps = index
+        min_steps = _as_int(min_steps, "min_steps")
+        if min_steps < index:
+            raise SteeringError(
+                f"min_steps={min_steps} is below the controllability index {index}: "
+                f"W_T is singular for T < {index}"
+            )
+        max_steps = _as_int(max_steps, "max_steps")
+        if max_steps < min_steps:
+            raise SteeringError(f"max_steps={max_steps} must be >= min_steps={min_steps}")
+        self.min_steps, self.max_steps = min_steps, max_steps
+
+        if isinstance(horizon, str):
+            if horizon != "optimal":
+                raise SteeringError(
+                    f"horizon must be 'optimal' or a positive int, got {horizon!r}"
+                )
+            self.horizon: str | int = "optimal"
+            T_lo, T_hi = min_steps, max_steps
+        else:
+            T = _as_int(horizon, "horizon")
+            if T < 1:
+                raise SteeringError(f"horizon must be a positive int, got {T}")
+            if T < index:
+                raise SteeringError(
+                    f"horizon={T} is below the controllability index {index}: "
+                    "the target cannot be reached in so few steps"
+                )
+            self.horizon = T
+            T_lo = T_hi = T
+
+        try:
+            K = lqr_gain(A, B, self.Q, self.R)
+        except Exception as exc:  # python-control raises several types for no solution
+            raise SteeringError(f"no stabilising LQR gain for (A, B, Q, R): {exc}") from exc
+        self.K = np.array(K, dtype=float)
+        self.K.setflags(write=False)
+
+        self._precompute(A, B, T_lo, T_hi)
+
+    # ------------------------------------------------------------------ setup
+
+    @staticmethod
+    def _check_model(model) -> tuple[np.ndarray, np.ndarray, float]:
+        try:
+            A = np.asarray(model.A, dtype=float)
+            B = np.asarray(model.B, dtype=float)
+            dt = float(model.dt)
+        except AttributeError as exc:
+            raise SteeringError(
+                "ClosedFormLinear needs a linear model with A, B and dt attributes, "
+                f"got {type(model).__name__}"
+            ) from exc
+        except (TypeError, ValueError) as exc:
+            raise SteeringError(f"model A, B, dt must be numeric: {exc}") from exc
+        if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
+            raise SteeringError(f"model.A must be a square (n, n) matrix, got shape {A.shape}")
+        n = A.shape[0]
+        if B.ndim != 2 or B.shape[0] != n or B.shape[1] == 0:
+            raise SteeringError(f"model.B must have shape ({n}, m), got {B.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+            raise SteeringError("model.A and model.B must be finite")
+        if not (np.isfinite(dt) and dt > 0):
+            raise SteeringError(f"model.dt must be positive and finite, got {dt}")
+        return A, B, dt
+
+    def _precompute(self, A: np.ndarray, B: np.ndarray, T_lo: int, T_hi: int) -> None:
+        n, m = self.n, self.m
+        N = T_hi
+        S = np.linalg.inv(np.linalg.cholesky(self.R).T)  # u = S w, u' R u = |w|^2
+
+        Apow = np.empty((N + 1, n, n))  # A^k
+        Apow[0] = np.eye(n)
+        for k in range(N):
+            Apow[k + 1] = A @ Apow[k]
+        AB = Apow[:N] @ B  # A^j B, (N, n, m)
+        ABS = AB @ S  # A^j B S
+
+        # Gamma[k, j] = A^{k-1-j} B for j < k: states = Apow x_a + Gamma u.
+        Gamma = np.zeros((N + 1, n, N, m))
+        for k in range(1, N + 1):
+            Gamma[k, :, :k, :] = np.transpose(AB[k - 1::-1], (1, 0, 2))
+        self._Gamma = Gamma.reshape((N + 1) * n, N * m)
+        self._Apow = Apow
+        self._Apow_flat = Apow.reshape((N + 1) * n, n)
+
+        # Candidate horizons T_lo..T_hi, from the SVD C_T = U diag(sigma) V':
+        #   c = diag(1/sigma) U' d,   energy = |c|^2 = d' W_T^-1 d,   u = (I kron S) V c.
+        # Keeping the 1/sigma scaling on the small (n, n) factor, applied before V, keeps the
+        # solve backward stable (an explicit pinv(C_T) @ d loses ~cond(C_T) more digits).
+        Ts = np.arange(T_lo, T_hi + 1)
+        Umap = np.zeros((Ts.size, n, n))
+        penalty = self.time_weight * self.dt * Ts.astype(float)
+        offsets = np.zeros(Ts.size + 1, dtype=np.intp)
+        offsets[1:] = np.cumsum(Ts * m)
+        SV = np.zeros((int(offsets[-1]), n))
+        for i, T in enumerate(Ts):
+            C_T = np.transpose(ABS[T - 1::-1], (1, 0, 2)).reshape(n, T * m)
+            try:
+                U, sigma, Vt = np.linalg.svd(C_T, full_matrices=False)
+            except np.linalg.LinAlgError:
+                penalty[i] = np.inf
+                continue
+            # cond(W_T) = cond(C_T)^2
+            if not (sigma[-1] > 0 and sigma[0] ** 2 <= _MAX_GRAMIAN_COND * sigma[-1] ** 2):
+                penalty[i] = np.inf
+                continue
+            Umap[i] = U.T / sigma[:, None]
+            SV[offsets[i]:offsets[i + 1]] = (S @ Vt.T.reshape(T, m, n)).reshape(T * m, n)
+        self._Ts = Ts
+        self._offsets = offsets
+        self._SV = SV
+        self._Umap = Umap
+        self._penalty = penalty
+        self._any_valid = bool(np.isfinite(penalty).any())
+        # c(T) for all T at once: [M_T | -M_T A^T] @ [x_b; x_a] with M_T = diag(1/sigma) U'.
+        UmapA = np.matmul(Umap, Apow[T_lo:T_hi + 1])
+        self._Zmap = np.ascontiguousarray(
+            np.concatenate((Umap, -UmapA), axis=2).reshape(Ts.size * n, 2 * n)
+        )
+        self._gains_cache: dict[int, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ connect
+
+    def connect(self, x_a, x_b) -> Edge | ConnectFailure:
+        """Minimum-energy edge from ``x_a`` to ``x_b``.
+
+        Parameters
+        ----------
+        x_a, x_b : (n,) array_like
+            Start and target states.
+
+        Returns
+        -------
+        Edge or ConnectFailure
+            The edge (``states`` (T+1, n), ``controls`` (T, m), ``gains`` (T, m, n) read-only
+            broadcast of ``K``, ``cost = dt * energy + time_weight * T * dt``,
+            ``info = {"horizon": T, "energy": energy}``), or a falsy ``ConnectFailure`` with
+            reason ``"non_finite"`` (non-finite input or result) or ``"singular_gramian"``
+            (no numerically invertible Gramian, or the controls would miss ``x_b``).
+
+        Raises
+        ------
+        SteeringError
+            Only for states of the wrong shape (a programming error, not numerical trouble).
+        """
+        n, m = self.n, self.m
+        x_a = np.asarray(x_a, dtype=float)
+        x_b = np.asarray(x_b, dtype=float)
+        if x_a.shape != (n,) or x_b.shape != (n,):
+            raise SteeringError(
+                f"x_a and x_b must have shape ({n},), got {x_a.shape} and {x_b.shape}"
+            )
+        # fast finiteness test (a sum of finite values overflows only for absurd inputs)
+        with np.errstate(all="ignore"):
+            total = float(x_a.sum() + x_b.sum())
+        if not math.isfinite(total) and not (np.isfinite(x_a).all() and np.isfinite(x_b).all()):
+            return ConnectFailure("non_finite", "x_a or x_b has non-finite entries")
+        if not self._any_valid:
+            return ConnectFailure(
+                "singular_gramian",
+                f"W_T is numerically singular for every T in "
+                f"[{self._Ts[0]}, {self._Ts[-1]}]",
+            )
+
+        with np.errstate(all="ignore"):
+            if self._Ts.size == 1:
+                i = 0
+            else:
+                # J(T) = dt d(T)' W_T^-1 d(T) + time_weight T dt for every T at once
+                Z = (self._Zmap @ np.concatenate((x_b, x_a))).reshape(-1, n)
+                J = self.dt * np.einsum("ti,ti->t", Z, Z) + self._penalty
+                i = int(np.argmin(J))  # first minimum: ties go to the smallest T
+                if not math.isfinite(J[i]):
+                    return ConnectFailure("non_finite", "the cost is not finite for any T")
+            T = int(self._Ts[i])
+            if not math.isfinite(self._penalty[i]):
+                return ConnectFailure(
+                    "singular_gramian", f"W_T is numerically singular for T={T}"
+                )
+
+            AT_xa = self._Apow[T] @ x_a
+            c = self._Umap[i] @ (x_b - AT_xa)
+            energy = float(c @ c)
+            u = self._SV[self._offsets[i]:self._offsets[i + 1]] @ c
+            controls = u.reshape(T, m)
+            rows = (T + 1) * n
+            states = self._Apow_flat[:rows] @ x_a
+            states += self._Gamma[:rows, :T * m] @ u
+            states = states.reshape(T + 1, n)
+
+            finite = math.isfinite(energy) and math.isfinite(states.sum())
+            if finite:
+                r = states[T] - x_b
+                miss2 = float(r @ r)
+                scale2 = float(x_b @ x_b + AT_xa @ AT_xa)
+        if not finite:
+            return ConnectFailure("non_finite", f"non-finite result for T={T}")
+        if miss2 > _REACH_RTOL**2 * scale2 and miss2 > 0.0:
+            return ConnectFailure(
+                "singular_gramian",
+                f"W_T too ill-conditioned for T={T}: the controls miss x_b by "
+                f"{math.sqrt(miss2):.3g}",
+            )
+        states[0] = x_a
+        states[T] = x_b
+
+        gains = self._gains_cache.get(T)
+        if gains is None:
+            gains = np.broadcast_to(self.K, (T, m, n))
+            self._gains_cache[T] = gains
+        return Edge(
+            states=states,
+            controls=controls,
+            gains=gains,
+            cost=self.dt * energy + self.time_weight * T * self.dt,
+            info={"horizon": T, "energy": energy},
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"ClosedFormLinear(model={getattr(self.model, 'name', type(self.model).__name__)!r}, "
+            f"horizon={self.horizon!r}, min_steps={self.min_steps}, max_steps={self.max_steps}, "
+            f"time_weight={self.time_weight})"
+        )

@@ -1,0 +1,138 @@
+"""Problem files: validation, clear errors naming file and field, and the CLI's exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bbt.cli import main
+from bbt.config import ConfigError, apply_overrides, load_problem, problem_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"
+
+
+def env1_dict() -> dict:
+    return tomllib.loads(ENV1.read_text())
+
+
+def test_env1_loads_into_typed_problem():
+    problem, pc = load_problem(ENV1)
+    assert problem.model.n == 4 and problem.model.m == 2
+    np.testing.assert_allclose(problem.model.G, np.sqrt(0.1) * np.diag([0.03, 0.03, 0.02, 0.02]))
+    np.testing.assert_array_equal(problem.model.C, np.eye(4))
+    assert problem.delta == 0.01
+    assert pc.batch_size == 20
+    assert len(problem.environment.obstacles) == 2
+    assert problem.environment.sensing_std(np.array([[5.0, 0.5]]))[0] == 0.01
+    assert problem.environment.sensing_std(np.array([[5.0, 3.0]]))[0] == 1.0
+
+
+def test_builtin_example_is_the_experiment_file():
+    packaged = ROOT / "bbt" / "examples" / "double_integrator_env1.toml"
+    assert packaged.read_text() == ENV1.read_text()
+
+
+def _set(d, dotted, value):
+    parts = dotted.split(".")
+    node = d
+    for p in parts[:-1]:
+        node = node[p] if not p.isdigit() else node[int(p)]
+    last = parts[-1]
+    if value is _DELETE:
+        del node[last]
+    else:
+        node[last] = value
+
+
+_DELETE = object()
+
+BAD = [
+    ("unknown top-level key", "colour", "red", "colour: unknown key"),
+    ("unknown nested key", "chance.deltta", 0.1, "chance.deltta: unknown key"),
+    ("missing section", "goal", _DELETE, "goal: required key is missing"),
+    ("delta above 1", "chance.delta", 1.5, "chance.delta"),
+    ("delta zero", "chance.delta", 0.0, "chance.delta"),
+    ("nan in start", "start.state", [5.0, float("nan"), 0.0, 0.0], "start.state"),
+    ("inf in cov", "start.cov", [float("inf"), 1.0, 1.0, 1.0], "start.cov"),
+    ("wrong dimension", "start.state", [5.0, 2.8, 0.0], "start.state"),
+    ("non-symmetric cov", "start.cov",
+     [[1, 0.5, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], "start.cov: must be symmetric"),
+    ("non-PSD cov", "start.cov", [1.0, -1.0, 1.0, 1.0], "start.cov: must be positive semidefinite"),
+    ("est_cov above cov", "start.est_cov", [1.0, 1.0, 1.0, 1.0], "start.est_cov"),
+    ("start in obstacle", "start.state", [2.0, 4.7, 0.0, 0.0], "start.state: position"),
+    ("goal out of bounds", "goal.state", [11.0, 8.0, 0.0, 0.0], "goal.state: position"),
+    ("inverted sampling box", "sampling.low", [0.0, 11.0, 0.0, 0.0], "sampling: inverted box"),
+    ("empty sampling box", "sampling.high", [0.0, 0.0, 0.0, 0.0], "sampling: empty box"),
+    ("unknown backend", "steering.backend", "warp_drive", "steering: "),
+    ("bad backend option", "steering.warp", 9, "steering:"),
+    ("unknown model", "model.type", "hovercraft", "model.type"),
+    ("unknown chance method", "chance.method", "vibes", "chance.method"),
+    ("bad box", "environment.obstacles.0.box", [1.0, 1.0, 0.0, 2.0],
+     "environment.obstacles[0].box"),
+    ("negative noise", "sensing.noise_std", -1.0, "sensing.noise_std"),
+    ("non-PD R", "controller.R", [1.0, 0.0], "controller.R"),
+    ("bad planner key", "planner.batch_size", 0, "planner.batch_size"),
+]
+
+
+@pytest.mark.parametrize("what,key,value,expect", BAD, ids=[b[0] for b in BAD])
+def test_bad_input_names_the_field(what, key, value, expect):
+    d = env1_dict()
+    _set(d, key, value)
+    with pytest.raises(ConfigError) as info:
+        problem_from_dict(d, source="env.toml")
+    msg = str(info.value)
+    assert msg.startswith("env.toml: "), msg
+    assert expect in msg, msg
+    assert "\n" not in msg
+
+
+def test_config_error_is_a_value_error():
+    assert issubclass(ConfigError, ValueError)
+
+
+def test_malformed_toml_exit_code_2_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model\ntype = ")
+    assert main(["plan", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and str(bad) in err and "malformed TOML" in err
+
+
+def test_missing_file_exit_code_2(tmp_path, capsys):
+    assert main(["plan", str(tmp_path / "nope.toml")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_bad_field_via_subprocess_has_no_traceback(tmp_path):
+    d = ENV1.read_text().replace("delta = 0.01", "delta = 2.0")
+    f = tmp_path / "d.toml"
+    f.write_text(d)
+    proc = subprocess.run([sys.executable, "-m", "bbt", "plan", str(f)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "chance.delta" in lines[0] and str(f) in lines[0]
+
+
+def test_overrides_parse_toml_values_and_strings():
+    d = apply_overrides(env1_dict(), ["chance.delta=0.2", "steering.backend=closed_form",
+                                      "planner.stop=\"time\"", "sampling.low=[1,1,0,0]"], "x")
+    assert d["chance"]["delta"] == 0.2
+    assert d["steering"]["backend"] == "closed_form"
+    assert d["planner"]["stop"] == "time"
+    assert d["sampling"]["low"] == [1, 1, 0, 0]
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        apply_overrides(env1_dict(), ["novalue"], "x")
+
+
+def test_cli_set_override_reaches_validation(capsys):
+    assert main(["plan", str(ENV1), "--set", "chance.delta=3"]) == 2
+    assert "chance.delta" in capsys.readouterr().err
