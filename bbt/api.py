@@ -25,16 +25,20 @@ def termination_from_config(pc, *, stop=None, time_limit=None, max_samples=None)
 
 def plan(problem, planner_config=None, *, planner: str | None = None, seed: int = 0,
          stop: str | None = None, time_limit: float | None = None,
-         max_samples: int | None = None, settings: PlannerSettings | None = None):
+         max_samples: int | None = None, settings: PlannerSettings | None = None,
+         progress=None):
     """Plan ``problem`` and return a :class:`bbt.result.PlanResult`.
 
     ``planner_config`` is the file's ``[planner]`` table (a :class:`PlannerConfig`); the
-    keyword arguments override it.
+    keyword arguments override it.  ``progress``, if given, is called with a dict of
+    counters (elapsed_s, samples, vertices, belief_nodes, propagations, best_cost) after
+    every batch (BBT) or sample (RRBT).
     """
     from bbt.config import PlannerConfig
 
     pc = planner_config or PlannerConfig()
     cls = get_planner(planner or pc.name)
     term = termination_from_config(pc, stop=stop, time_limit=time_limit, max_samples=max_samples)
-    pl = cls(problem, seed=seed, termination=term, settings=settings or settings_from_config(pc))
+    pl = cls(problem, seed=seed, termination=term, settings=settings or settings_from_config(pc),
+             progress=progress)
     return pl.solve()

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates"]
+__all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates",
+           "dominance_relations"]
 
 
 def loewner_leq(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0, tol: float = 1e-10) -> bool:
@@ -53,35 +54,39 @@ def dominates(a: BeliefNode, b: BeliefNode, epsilon: float = 0.0, tol: float = 1
     return loewner_leq(a.P, b.P, epsilon, tol) and loewner_leq(a.Pt, b.Pt, epsilon, tol)
 
 
-def _dominance_mask(costs, Ps, Pts, c, P, Pt, epsilon, tol, *, new_dominates: bool):
-    """Vectorised dominance between one node (c, P, Pt) and stacks of nodes.
+def dominance_relations(costs, Ps, Pts, c, P, Pt, epsilon=0.0, tol=1e-10):
+    """Both dominance relations between one node ``(c, P, Pt)`` and stacked nodes at once.
 
-    ``new_dominates=False``: which stacked nodes dominate the single one;
-    ``True``: which stacked nodes the single one dominates.
+    Returns ``(theirs, ours)``: ``theirs[i]`` when stacked node ``i`` dominates the single
+    node, ``ours[i]`` when the single node dominates node ``i``.  With ``D = P - Ps[i]``,
+    node ``i`` dominates iff ``lambda_min(D) >= -slack`` and is dominated iff
+    ``lambda_max(D) <= slack`` (likewise for ``Pt``), so one batched eigenvalue call on the
+    pairs that pass the cost and diagonal tests decides both.
     """
-    ctol = tol * np.maximum(np.abs(costs), 1.0) if new_dominates else tol * max(abs(c), 1.0)
-    mask = (c <= costs + ctol) if new_dominates else (costs <= c + ctol)
-    idx = np.flatnonzero(mask)
-    if idx.size == 0:
-        return mask
-    k = idx.size
-    Pb = np.broadcast_to(P, (k, *P.shape))
-    Ptb = np.broadcast_to(Pt, (k, *Pt.shape))
-    if new_dominates:
-        ok = loewner_leq_batch(Pb, Ps[idx], epsilon, tol)
-        sub = idx[ok]
-        if sub.size:
-            ok2 = loewner_leq_batch(Ptb[: sub.size], Pts[sub], epsilon, tol)
-            sub = sub[ok2]
-    else:
-        ok = loewner_leq_batch(Ps[idx], Pb, epsilon, tol)
-        sub = idx[ok]
-        if sub.size:
-            ok2 = loewner_leq_batch(Pts[sub], Ptb[: sub.size], epsilon, tol)
-            sub = sub[ok2]
-    out = np.zeros_like(mask)
-    out[sub] = True
-    return out
+    ctol_t = tol * max(abs(c), 1.0)
+    theirs = costs <= c + ctol_t
+    ours = c <= costs + tol * np.maximum(np.abs(costs), 1.0)
+    DP = P - Ps
+    DT = Pt - Pts
+    dP = np.diagonal(DP, axis1=1, axis2=2)
+    dT = np.diagonal(DT, axis1=1, axis2=2)
+    sP = epsilon + tol * np.maximum(
+        np.maximum(np.abs(np.diagonal(Ps, axis1=1, axis2=2)).max(1), np.abs(np.diag(P)).max()),
+        1e-300)
+    sT = epsilon + tol * np.maximum(
+        np.maximum(np.abs(np.diagonal(Pts, axis1=1, axis2=2)).max(1), np.abs(np.diag(Pt)).max()),
+        1e-300)
+    theirs &= (dP >= -sP[:, None]).all(1) & (dT >= -sT[:, None]).all(1)
+    ours &= (dP <= sP[:, None]).all(1) & (dT <= sT[:, None]).all(1)
+    idx = np.flatnonzero(theirs | ours)
+    if idx.size:
+        ev = np.linalg.eigvalsh(np.concatenate([DP[idx], DT[idx]]))
+        m = idx.size
+        lo_ok = (ev[:m, 0] >= -sP[idx]) & (ev[m:, 0] >= -sT[idx])
+        hi_ok = (ev[:m, -1] <= sP[idx]) & (ev[m:, -1] <= sT[idx])
+        theirs[idx] &= lo_ok
+        ours[idx] &= hi_ok
+    return theirs, ours
 
 
 @dataclass(eq=False)
@@ -115,7 +120,18 @@ class BeliefTree:
         self.tol = float(tol)
         self.nodes: list[BeliefNode] = []
         self.at_vertex: dict[int, list[int]] = {}
+        self._stacks: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.pruned = 0
+
+    def _stack(self, vertex: int):
+        """(costs, Ps, Pts) of the alive nodes at ``vertex``, cached until membership changes."""
+        st = self._stacks.get(vertex)
+        if st is None:
+            nodes = [self.nodes[i] for i in self.at_vertex[vertex]]
+            st = (np.array([nd.cost for nd in nodes]), np.stack([nd.P for nd in nodes]),
+                  np.stack([nd.Pt for nd in nodes]))
+            self._stacks[vertex] = st
+        return st
 
     # -- construction -------------------------------------------------------------------
     def add_root(self, vertex: int, P: np.ndarray, Pt: np.ndarray) -> BeliefNode:
@@ -138,20 +154,17 @@ class BeliefTree:
         members = self.at_vertex.setdefault(vertex, [])
         eps, tol = self.epsilon, self.tol
         if members:
-            nodes = [self.nodes[i] for i in members]
-            costs = np.array([nd.cost for nd in nodes])
-            Ps = np.stack([nd.P for nd in nodes])
-            Pts = np.stack([nd.Pt for nd in nodes])
-            if _dominance_mask(costs, Ps, Pts, cost, P, Pt, eps, tol,
-                               new_dominates=False).any():
+            costs, Ps, Pts = self._stack(vertex)
+            theirs, ours = dominance_relations(costs, Ps, Pts, cost, P, Pt, eps, tol)
+            if theirs.any():
                 return None
-            beaten = _dominance_mask(costs, Ps, Pts, cost, P, Pt, eps, tol, new_dominates=True)
-            for j in np.flatnonzero(beaten):
-                if nodes[j].alive:
-                    self.prune(nodes[j].id)
+            for nid in [members[j] for j in np.flatnonzero(ours)]:
+                if self.nodes[nid].alive:
+                    self.prune(nid)
         candidate.id = len(self.nodes)
         self.nodes.append(candidate)
         members.append(candidate.id)
+        self._stacks.pop(vertex, None)
         self.nodes[parent].children.append(candidate.id)
         return candidate
 
@@ -166,6 +179,7 @@ class BeliefTree:
                 continue
             node.alive = False
             self.at_vertex[node.vertex].remove(nid)
+            self._stacks.pop(node.vertex, None)
             count += 1
             stack.extend(node.children)
         self.pruned += count

@@ -72,12 +72,40 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--validate", type=_nonneg_int, default=0, metavar="RUNS",
                     help="closed-loop Monte-Carlo runs of the plan")
     pp.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    pp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress line on stderr (default: when stderr is a terminal)")
 
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
     pd.add_argument("--seed", type=_nonneg_int, default=0)
     pd.add_argument("--validate", type=_nonneg_int, default=300, metavar="RUNS")
     return p
+
+
+class ProgressLine:
+    """Throttled one-line progress display on stderr."""
+
+    def __init__(self, every: float = 0.5, stream=None):
+        self.every = every
+        self.stream = stream or sys.stderr
+        self.last = -1e9
+        self.shown = False
+
+    def __call__(self, info: dict) -> None:
+        if info["elapsed_s"] - self.last < self.every:
+            return
+        self.last = info["elapsed_s"]
+        best = "-" if info["best_cost"] is None else f"{info['best_cost']:.3f}"
+        self.stream.write(f"\r  {info['elapsed_s']:7.1f} s  samples {info['samples']:6d}  "
+                          f"vertices {info['vertices']:6d}  nodes {info['belief_nodes']:7d}  "
+                          f"propagations {info['propagations']:8d}  best {best}   ")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def _summary(result, problem, sim=None) -> str:
@@ -105,12 +133,17 @@ def _run_plan(args) -> int:
     from bbt.api import plan
     from bbt.config import ConfigError, load_problem
 
+    show = sys.stderr.isatty() if args.progress is None else args.progress
+    progress = ProgressLine() if show else None
     try:
         problem, pc = load_problem(args.config, args.set)
         result = plan(problem, pc, planner=args.planner, seed=args.seed, stop=args.stop,
-                      time_limit=args.time_limit, max_samples=args.samples)
+                      time_limit=args.time_limit, max_samples=args.samples, progress=progress)
     except (ConfigError, ValueError) as exc:
         raise BadInput(str(exc)) from None
+    finally:
+        if progress is not None:
+            progress.close()
     sim = None
     if args.validate and result.path is not None:
         from bbt.simulate import simulate_plan
@@ -152,9 +185,10 @@ def _run_demo(args) -> int:
     print(_summary(result, problem, sim))
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    plot_result(result, problem, out / "plan.png", sim=sim)
+    plot_result(result, problem, out / "plan.png", sim=sim, show_tree=False,
+                title=f"{problem.name}: plan and {args.validate} closed-loop runs")
     plot_result(result, problem, out / "belief_tree.png", show_tree=True,
-                title=f"{problem.name}: belief tree at the first solution")
+                title=f"{problem.name}: graph and belief tree (2-sigma) at the first solution")
     doc = result.to_dict()
     if sim is not None:
         doc["validation"] = sim.summary()

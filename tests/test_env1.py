@@ -124,3 +124,16 @@ def test_same_seed_same_result(env1):
     b = plan(problem, pc, seed=3, max_samples=60, stop="exhaust")
     assert a.stats == b.stats
     assert a.best_cost == b.best_cost
+
+
+def test_progress_line_and_demo(tmp_path, capsys):
+    code = main(["plan", str(ENV1), "--progress", "--quiet"])
+    assert code == 0
+    err = capsys.readouterr().err
+    assert "samples" in err and "vertices" in err and "best" in err
+    code = main(["demo", "--out", str(tmp_path / "demo"), "--validate", "100"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "solved" in out and str(tmp_path / "demo") in out
+    for name in ("plan.png", "belief_tree.png", "result.json"):
+        assert (tmp_path / "demo" / name).stat().st_size > 1000

@@ -112,8 +112,10 @@ class BeliefPlanner:
     name = "base"
 
     def __init__(self, problem, *, seed: int = 0, termination: Termination | None = None,
-                 settings: PlannerSettings | None = None, steering=None) -> None:
+                 settings: PlannerSettings | None = None, steering=None,
+                 progress=None) -> None:
         self.problem = problem
+        self.progress = progress
         self.seed = int(seed)
         self.term = termination or Termination()
         self.settings = settings or PlannerSettings()
@@ -226,6 +228,16 @@ class BeliefPlanner:
             self.first_solution_propagations = sol.propagations
         self.best = sol
         self.trace.append((sol.time_s, sol.cost))
+
+    def report(self) -> None:
+        """Hand a progress snapshot to the ``progress`` callback (after each batch/sample)."""
+        if self.progress is not None:
+            self.progress({
+                "elapsed_s": self.elapsed(), "samples": self.graph.samples,
+                "vertices": len(self.graph.states), "belief_nodes": self.tree.alive_count(),
+                "propagations": self.stats.propagations,
+                "best_cost": None if self.best is None else self.best.cost,
+            })
 
     def queue_vertex(self, queue, vertex: int) -> None:
         """RRG-D's ``Q <- Q U v.N``: the vertex's alive nodes enter ``queue`` (a dict)."""

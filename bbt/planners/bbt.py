@@ -26,6 +26,7 @@ class BBT(BeliefPlanner):
         self.stats.batches += 1
         self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
                          budget=self.term.max_samples)
+        self.report()
 
     def _run(self) -> None:
         q_next: dict[int, None] = {}

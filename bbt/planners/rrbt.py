@@ -32,6 +32,7 @@ class RRBT(BeliefPlanner):
                 return
             self.stats.batches += 1
             self.graph.batch(1, push, budget=self.term.max_samples)
+            self.report()
             for nid in pending:
                 heapq.heappush(heap, (self.tree.nodes[nid].cost, nid))
             pending.clear()
