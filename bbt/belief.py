@@ -161,6 +161,10 @@ class BeliefTree:
             for nid in [members[j] for j in np.flatnonzero(ours)]:
                 if self.nodes[nid].alive:
                     self.prune(nid)
+            if not self.nodes[parent].alive:
+                # The new node dominated one of its own ancestors (possible on a zero-cost
+                # cycle) and so pruned the branch it hangs from: it goes with it.
+                return None
         candidate.id = len(self.nodes)
         self.nodes.append(candidate)
         members.append(candidate.id)

@@ -50,6 +50,12 @@ class NearestNeighbors:
         if self._tree is not None:
             d, i = self._tree.query(q)
             best_i, best_d = int(i), float(d)
+            # exact ties inside the tree: the lowest index, as documented
+            tied = self._tree.query_ball_point(q, best_d)
+            if len(tied) > 1:
+                pts = self._pts[tied]
+                dd = np.sqrt(((pts - q) ** 2).sum(axis=1))
+                best_i = min(int(t) for t, dt in zip(tied, dd, strict=True) if dt <= best_d)
         tail = self._pts[self._tree_n : self._n]
         if len(tail):
             dd = np.sqrt(((tail - q) ** 2).sum(axis=1))

@@ -147,7 +147,10 @@ def propagate_batch(
         noise_var[j, : e.T + 1] = e.noise_var
         pos[j, : e.T + 1] = e.pos
         clear[j, : e.T + 1] = e.clearance
-    tv = not all(e.time_invariant for e in sorted_edges)
+    # The constant-gain fast path needs one gain for the whole batch.
+    K0 = sorted_edges[0].K
+    tv = not all(e.time_invariant and (e.K is K0 or np.array_equal(e.K, K0))
+                 for e in sorted_edges)
     R = prop.dtR
     if tv:
         m = R.shape[0]
@@ -202,6 +205,7 @@ def propagate_batch(
     P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
     finite &= np.abs(P_end).max(axis=(1, 2), initial=0.0) < _BLOWUP
+    finite &= np.isfinite(pos).all(axis=(1, 2))
     bad |= ~finite
 
     # Chance constraint at steps 1..T of every pair, in one call.

@@ -1,0 +1,162 @@
+"""Tests of bbt.simulate.simulate_plan on a one-edge plan built by hand.
+
+The plan is a single closed-form edge whose beliefs come from ``propagate_reference``; the
+Monte Carlo execution must reproduce the predicted covariances within sampling error, and
+next to a wall its per-step collision rate must match both the chance evaluator's estimate
+and the exact Gaussian probability of the half-plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from bbt.environment import Environment, box
+from bbt.models.linear import double_integrator
+from bbt.problem import Goal, Problem
+from bbt.propagation import EdgeData, Propagator
+from bbt.result import PlanPath
+from bbt.simulate import simulate_plan
+
+BOUNDS = [[-10.0, 20.0], [-10.0, 10.0]]
+X0 = np.zeros(4)
+XG = np.array([6.0, 0.0, 0.0, 0.0])
+P0 = np.diag([0.01, 0.01, 0.002, 0.002])
+PT0 = 0.5 * P0
+WALL_GAP = 0.15          # the wall's top face is at y = -WALL_GAP, the nominal runs along y = 0
+RUNS = 20000
+
+
+def make_problem(env: Environment, chance_samples: int = 1000) -> Problem:
+    return Problem(
+        name="one_edge", model=double_integrator(), environment=env, x0=X0, P0=P0, Pt0=PT0,
+        goal=Goal(XG), delta=0.2, sample_low=np.array([-1.0, -1.0, -1.0, -1.0]),
+        sample_high=np.array([7.0, 1.0, 1.0, 1.0]), Q=np.eye(4), R=np.eye(2),
+        chance_samples=chance_samples, chance_seed=3,
+    )
+
+
+def one_edge_plan(problem: Problem) -> PlanPath:
+    """PlanPath of the single edge X0 -> XG, beliefs from the reference propagation."""
+    model, env = problem.model, problem.environment
+    steer = problem.make_steering()
+    edge = steer.connect(problem.x0, problem.goal.state)
+    assert edge
+    pos = np.ascontiguousarray(edge.states[:, list(model.position)])
+    assert env.path_free(pos)
+    std = env.sensing_std(pos)
+    data = EdgeData(T=edge.steps, pos=pos, clearance=env.clearance(pos), noise_var=std * std,
+                    cost=float(edge.cost), K=np.asarray(edge.gains)[0], time_invariant=True)
+    prop = Propagator(model, problem.R, problem.make_chance())
+    pb = prop.reference(problem.P0, problem.Pt0, data)
+    T = data.T
+    return PlanPath(
+        vertex_ids=[0, 1], vertices=np.stack([problem.x0, problem.goal.state]),
+        states=edge.states, controls=edge.controls,
+        gains=np.broadcast_to(edge.gains, (T, model.m, model.n)), kalman_gains=pb.L,
+        noise_std=std, dts=np.full(T, model.dt), P=pb.P, Pt=pb.Pt, probs=pb.probs,
+        edge_starts=[0, T], cost=pb.cost,
+    )
+
+
+def assert_cov_close(emp: np.ndarray, Sigma: np.ndarray, runs: int, what: str):
+    """Per entry within 5 standard deviations of the sample covariance (Wishart)."""
+    sd = np.sqrt((Sigma ** 2 + np.outer(np.diag(Sigma), np.diag(Sigma))) / (runs - 1))
+    z = np.abs(emp - Sigma) / sd
+    assert z.max() < 5.0, f"{what}: max z-score {z.max():.2f}"
+    assert np.linalg.norm(emp - Sigma) / np.linalg.norm(Sigma) < 0.05, what
+
+
+@pytest.fixture(scope="module")
+def free_case():
+    env = Environment(BOUNDS, [], regions=[(box(2.0, -5.0, 4.0, 5.0), 0.05)],
+                      default_noise_std=0.5)
+    problem = make_problem(env)
+    return problem, one_edge_plan(problem)
+
+
+@pytest.fixture(scope="module")
+def wall_case():
+    wall = box(-5.0, -6.0, 15.0, -WALL_GAP)
+    env = Environment(BOUNDS, [wall], regions=[(box(2.0, -5.0, 4.0, 5.0), 0.05)],
+                      default_noise_std=0.5)
+    problem = make_problem(env, chance_samples=20000)
+    return problem, one_edge_plan(problem)
+
+
+def test_obstacle_free_covariances_match_prediction(free_case):
+    problem, path = free_case
+    N = len(path.controls)
+    assert np.ptp(path.noise_std) > 0.1           # the information region is crossed
+    sim = simulate_plan(path, problem, runs=RUNS, seed=1, noise_at="nominal")
+    assert sim.runs == RUNS
+    assert sim.states.shape == (RUNS, N + 1, 4)
+    assert sim.empirical_cov.shape == (N + 1, 4, 4)
+    # the mean of the executions follows the nominal
+    err = sim.states - path.states[None]
+    se = np.sqrt(np.einsum("kii->ki", path.P) / RUNS)
+    assert np.all(np.abs(err.mean(axis=0)) < 5 * se)
+    for k in range(0, N + 1, 6):
+        assert_cov_close(sim.empirical_cov[k], path.P[k], RUNS, f"P_{k}")
+        assert_cov_close(sim.empirical_est_err_cov[k], path.Pt[k], RUNS, f"Pt_{k}")
+    assert_cov_close(sim.empirical_cov[N], path.P[N], RUNS, "P_N")
+    assert sim.collision_rate_per_step.shape == (N + 1,)
+    assert sim.collision_rate_max_step == 0.0
+    assert sim.collision_rate_any == 0.0
+    assert not sim.collided.any()
+    assert sim.summary() == {"runs": RUNS, "collision_rate_max_step": 0.0,
+                             "collision_rate_any": 0.0}
+
+
+def test_wall_collision_rate_matches_predicted_probability(wall_case):
+    problem, path = wall_case
+    N = len(path.controls)
+    sim = simulate_plan(path, problem, runs=RUNS, seed=2, noise_at="nominal")
+    rate = sim.collision_rate_per_step
+    S = problem.chance_samples
+    # exact probability of the half-plane y <= -WALL_GAP (the rest of the box and the
+    # bounds are more than 40 standard deviations away)
+    sd_y = np.sqrt(path.P[:, 1, 1])
+    assert np.all(np.abs(path.states[:, 1]) < 1e-9)
+    exact = norm.cdf(-WALL_GAP / sd_y)
+    assert exact[1:].max() > 0.03 and exact[1:].min() < 0.02   # informative range
+    k = np.arange(1, N + 1)
+    pred = path.probs[k]
+
+    def se(p, n):
+        p = np.maximum(p, 1.0 / n)
+        return np.sqrt(p * (1 - p) / n)
+
+    # the chance evaluator's estimate against the exact probability (its own sampling error)
+    assert np.all(np.abs(pred - exact[k]) < 5 * se(exact[k], S))
+    # the simulated rate against the exact probability, and against the estimate
+    assert np.all(np.abs(rate[k] - exact[k]) < 5 * se(exact[k], RUNS))
+    both = np.sqrt(se(pred, RUNS) ** 2 + se(pred, S) ** 2)
+    assert np.all(np.abs(rate[k] - pred) < 5 * both)
+    # step 0 (not checked by the planner) is the start distribution itself
+    assert abs(rate[0] - exact[0]) < 5 * se(exact[0], RUNS)
+    assert sim.collision_rate_any >= sim.collision_rate_max_step >= rate[k].max()
+    assert sim.collision_rate_any <= min(1.0, rate.sum())
+
+
+def test_noise_at_true_equals_nominal_with_uniform_sensing():
+    env = Environment(BOUNDS, [], default_noise_std=0.3)
+    problem = make_problem(env)
+    path = one_edge_plan(problem)
+    a = simulate_plan(path, problem, runs=300, seed=5, noise_at="true")
+    b = simulate_plan(path, problem, runs=300, seed=5, noise_at="nominal")
+    assert np.array_equal(a.states, b.states)
+    assert np.array_equal(a.empirical_est_err_cov, b.empirical_est_err_cov)
+    c = simulate_plan(path, problem, runs=300, seed=5)
+    assert np.array_equal(a.states, c.states)          # deterministic for a seed
+    d = simulate_plan(path, problem, runs=300, seed=6)
+    assert not np.array_equal(a.states, d.states)
+
+
+def test_bad_arguments(free_case):
+    problem, path = free_case
+    with pytest.raises(ValueError):
+        simulate_plan(path, problem, runs=0)
+    with pytest.raises(ValueError):
+        simulate_plan(path, problem, runs=10, noise_at="sometimes")
