@@ -75,6 +75,29 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress line on stderr (default: when stderr is a terminal)")
 
+    pc = sub.add_parser("compare", help="run several planners on several seeds and "
+                        "compare them (resumable; optionally on Dask)")
+    pc.add_argument("config", help="problem file (TOML)")
+    pc.add_argument("--planners", default="bbt,rrbt", metavar="LIST",
+                    help="comma-separated planners (default bbt,rrbt)")
+    pc.add_argument("--seeds", default="5", metavar="N", help="run seeds 0..N-1 (default 5)")
+    pc.add_argument("--time-limit", default=None, metavar="S",
+                    help="wall-clock budget per run in seconds (required with --stop time)")
+    pc.add_argument("--samples", default=None, metavar="N", help="sample budget per run")
+    pc.add_argument("--stop", choices=["first", "time", "exhaust"], default="time",
+                    help="stop mode of every run (default: time)")
+    pc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a problem-file key, e.g. --set chance.delta=0.1")
+    where = pc.add_mutually_exclusive_group()
+    where.add_argument("--workers", default=None, metavar="N",
+                       help="run on a local Dask cluster of N worker processes")
+    where.add_argument("--scheduler", default=None, metavar="ADDR",
+                       help="run on an existing Dask cluster (scheduler address)")
+    pc.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    pc.add_argument("--force", action="store_true", help="rerun runs already recorded")
+    pc.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                    help="progress bar on stderr (default: when stderr is a terminal)")
+
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
     pd.add_argument("--seed", type=_nonneg_int, default=0)
@@ -198,6 +221,50 @@ def _run_demo(args) -> int:
     return EXIT_SOLVED if result else EXIT_NO_SOLUTION
 
 
+def _run_compare(args) -> int:
+    from bbt.compare import CompareError, compare
+    from bbt.config import ConfigError
+
+    def number(flag, value, conv):
+        if value is None:
+            return None
+        try:
+            return conv(value)
+        except argparse.ArgumentTypeError as exc:
+            raise BadInput(f"{flag}: {exc}") from None
+
+    def positive_int(s: str) -> int:
+        v = _nonneg_int(s)
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"must be >= 1, got {s!r}")
+        return v
+
+    seeds = number("--seeds", args.seeds, positive_int)
+    time_limit = number("--time-limit", args.time_limit, _positive_float)
+    samples = number("--samples", args.samples, _nonneg_int)
+    workers = number("--workers", args.workers, positive_int)
+    show = sys.stderr.isatty() if args.progress is None else args.progress
+    try:
+        res = compare(args.config, args.planners, seeds, time_limit, max_samples=samples,
+                      stop=args.stop, overrides=args.set, workers=workers,
+                      scheduler=args.scheduler, out=args.out, force=args.force, progress=show)
+    except (ConfigError, CompareError) as exc:
+        raise BadInput(str(exc)) from None
+    except OSError as exc:
+        raise BadInput(f"{args.out}: {exc.strerror or exc}") from None
+    print(res.table)
+    n, total = len(res.records), res.summary["runs_total"]
+    print(f"{n}/{total} runs ({len(res.ran)} run, {len(res.loaded)} loaded); "
+          f"results in {res.out}/ (runs/, runs.csv, summary.json, cost_over_time.png, "
+          "first_solution.png)")
+    for (planner, seed), msg in res.failed.items():
+        print(f"bbt compare: {planner} seed {seed} failed: {msg}", file=sys.stderr)
+    if res.interrupted:
+        print(f"bbt: interrupted ({n}/{total} runs done; rerun to resume)", file=sys.stderr)
+        return 130
+    return EXIT_SOLVED if res.any_solved else EXIT_NO_SOLUTION
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = _parser()
@@ -207,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run_plan(args)
         if args.command == "demo":
             return _run_demo(args)
+        if args.command == "compare":
+            return _run_compare(args)
     except BadInput as exc:
         print(f"bbt: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

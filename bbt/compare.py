@@ -1,0 +1,698 @@
+"""Benchmark sweeps: every planner on every seed, with resumable per-run records.
+
+:func:`compare` runs each ``(planner, seed)`` pair of a sweep with :func:`run_one`, in
+process (sequentially) or on a Dask cluster (a local one started for the sweep, or an
+existing one given by its scheduler address), and writes into the output folder::
+
+    runs/{planner}-seed{seed}.json   one record per finished run (written atomically the
+                                     moment the run finishes)
+    runs.csv                         one row per run
+    summary.json                     per-planner statistics and rrbt/bbt ratios
+    cost_over_time.png               median best cost over time with an IQR band
+    first_solution.png               time (and propagations) to the first solution
+
+A sweep is resumable: a run whose record exists and carries the same :func:`sweep_key`
+(hash of the problem file's content, the overrides, the time limit, the sample budget and
+the stop mode) is loaded instead of being run again; ``force=True`` reruns everything.  An
+interrupted sweep (Ctrl-C) keeps its finished runs and still writes the summary of what is
+done.
+
+With the same seed every planner sees the same sample sequence (see :func:`bbt.api.plan`),
+so the comparison is paired.  ``bbt compare`` (:mod:`bbt.cli`) is a thin wrapper.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import sys
+import uuid
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["CompareError", "CompareResult", "compare", "run_one", "sweep_key", "summarize",
+           "format_table", "run_filename", "CSV_COLUMNS", "STOP_MODES"]
+
+STOP_MODES = ("first", "time", "exhaust")
+
+#: Columns of ``runs.csv`` (in this order).
+CSV_COLUMNS = ("planner", "seed", "status", "first_solution_time_s",
+               "first_solution_propagations", "best_cost", "propagations", "samples",
+               "vertices", "belief_nodes", "elapsed_s")
+
+
+class CompareError(ValueError):
+    """Bad sweep parameters (unknown planner, no seeds, missing time limit, ...)."""
+
+
+# ------------------------------------------------------------------------------------------
+# one run
+def run_one(config_path: str, overrides: Sequence[str] | None, planner: str, seed: int,
+            time_limit: float | None, max_samples: int | None, stop: str) -> dict:
+    """Plan one ``(planner, seed)`` pair of a sweep and return its record.
+
+    A top-level function so that it can be shipped to Dask workers: it receives only the
+    file name and the scalar settings, loads the problem itself, and returns a plain,
+    JSON-able dict (the planner object is not kept).
+
+    Parameters
+    ----------
+    config_path : str
+        Problem file (TOML); it must be readable where the function runs.
+    overrides : sequence of str or None
+        ``KEY=VALUE`` overrides, applied as ``bbt plan --set`` does.
+    planner : str
+        ``"bbt"`` or ``"rrbt"``.
+    seed : int
+        Sampling seed.
+    time_limit : float or None
+        Wall-clock budget in seconds (``None``: the file's ``planner.time_limit``).
+    max_samples : int or None
+        Sample budget (``None``: the file's ``planner.max_samples``).
+    stop : str
+        ``"first"``, ``"time"`` or ``"exhaust"``.
+
+    Returns
+    -------
+    dict
+        ``planner``, ``seed``, ``status``, ``first_solution_time_s``,
+        ``first_solution_propagations``, ``best_cost``, ``propagations``, ``samples``,
+        ``vertices``, ``belief_nodes``, ``elapsed_s``, ``trace`` (``[[t, cost], ...]``) and
+        a few extras (``problem``, ``edges``, ``note``, ``max_collision_probability``).
+
+    Raises
+    ------
+    KeyboardInterrupt
+        When the run was interrupted: an incomplete run must not be recorded as finished.
+    bbt.config.ConfigError
+        When the problem file cannot be used.
+    """
+    from bbt.api import plan
+    from bbt.config import load_problem
+
+    problem, pc = load_problem(config_path, list(overrides or []))
+    result = plan(problem, pc, planner=planner, seed=int(seed), stop=stop,
+                  time_limit=time_limit, max_samples=max_samples)
+    if result.interrupted:
+        raise KeyboardInterrupt
+    s = result.stats
+
+    def opt(x, kind):
+        return None if x is None else kind(x)
+
+    return {
+        "planner": str(planner),
+        "seed": int(seed),
+        "status": result.status.value,
+        "first_solution_time_s": opt(result.first_solution_time_s, float),
+        "first_solution_propagations": opt(result.first_solution_propagations, int),
+        "best_cost": opt(result.best_cost, float),
+        "propagations": int(s["propagations"]),
+        "samples": int(s["samples"]),
+        "vertices": int(s["vertices"]),
+        "belief_nodes": int(s["belief_nodes"]),
+        "elapsed_s": float(result.elapsed_s),
+        "trace": [[float(t), float(c)] for t, c in result.trace],
+        "problem": problem.name,
+        "edges": int(s["edges"]),
+        "note": result.note,
+        "max_collision_probability": None if result.path is None
+        else float(result.path.max_collision_probability),
+    }
+
+
+# ------------------------------------------------------------------------------------------
+# bookkeeping
+def sweep_key(config_path: str | Path, overrides: Sequence[str] | None,
+              time_limit: float | None, max_samples: int | None, stop: str) -> dict:
+    """The identity of a sweep's settings, stored in every record under ``key``.
+
+    A saved run is reused only when its key equals the current one: same problem-file
+    content (SHA-256 of its bytes), same overrides (in order), same time limit, sample
+    budget and stop mode.
+    """
+    try:
+        digest = hashlib.sha256(Path(config_path).read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    return {
+        "config_sha256": digest,
+        "overrides": list(overrides or []),
+        "time_limit": None if time_limit is None else float(time_limit),
+        "max_samples": None if max_samples is None else int(max_samples),
+        "stop": stop,
+    }
+
+
+def run_filename(planner: str, seed: int) -> str:
+    """``{planner}-seed{seed}.json``: the record's file name under ``DIR/runs/``."""
+    return f"{planner}-seed{int(seed)}.json"
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder + os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "x", encoding="utf-8", newline="") as fh:   # honours the umask
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _load_record(path: Path, planner: str, seed: int, key: dict) -> dict | None:
+    """The saved record at ``path`` if it belongs to this sweep, else ``None``."""
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict):
+        return None
+    if rec.get("key") != key or rec.get("planner") != planner or rec.get("seed") != seed:
+        return None
+    return rec
+
+
+# ------------------------------------------------------------------------------------------
+# statistics
+def _stats(values: Iterable[float], *, quartiles: bool = True) -> dict:
+    v = np.asarray([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        keys = ("median", "min", "max") + (("q1", "q3", "iqr") if quartiles else ())
+        return dict.fromkeys(keys)
+    out = {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
+    if quartiles:
+        q1, q3 = np.percentile(v, [25, 75])
+        out.update(q1=float(q1), q3=float(q3), iqr=float(q3 - q1))
+    return out
+
+
+def summarize(records: Sequence[dict], planners: Sequence[str],
+              runs_expected: int | None = None) -> dict:
+    """Per-planner statistics of a sweep's records.
+
+    Parameters
+    ----------
+    records : sequence of dict
+        Records as returned by :func:`run_one`.
+    planners : sequence of str
+        Planner names, in the order to report them.
+    runs_expected : int, optional
+        Seeds per planner in the sweep (reported next to the runs actually done).
+
+    Returns
+    -------
+    dict
+        ``per_planner``: for every planner ``runs``, ``solved``, ``success_rate`` (over the
+        runs done), ``first_solution_time_s`` and ``first_solution_propagations``
+        (median/min/max/q1/q3/iqr over the solved runs) and ``best_cost``
+        (median/min/max); ``ratios_rrbt_over_bbt``: ratios of those medians when both
+        planners have them (``None`` otherwise).
+    """
+    per = {}
+    for name in planners:
+        rs = [r for r in records if r["planner"] == name]
+        solved = [r for r in rs if r["status"] == "solved"]
+        per[name] = {
+            "runs": len(rs),
+            "runs_expected": runs_expected,
+            "solved": len(solved),
+            "success_rate": len(solved) / len(rs) if rs else None,
+            "first_solution_time_s": _stats(r["first_solution_time_s"] for r in solved),
+            "first_solution_propagations":
+                _stats(r["first_solution_propagations"] for r in solved),
+            "best_cost": _stats((r["best_cost"] for r in solved), quartiles=False),
+        }
+    ratios = None
+    if "bbt" in per and "rrbt" in per:
+        ratios = {}
+        for k in ("first_solution_time_s", "first_solution_propagations", "best_cost"):
+            a, b = per["rrbt"][k]["median"], per["bbt"][k]["median"]
+            ratios[k] = a / b if a is not None and b not in (None, 0) else None
+    return {"per_planner": per, "ratios_rrbt_over_bbt": ratios}
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_table(summary: dict) -> str:
+    """The plain-text table ``bbt compare`` prints (one row per planner + ratios)."""
+    head = ("planner", "solved", "t_first median [s]", "prop_first median",
+            "best cost median")
+    rows = []
+    for name, s in summary["per_planner"].items():
+        rows.append((name, f"{s['solved']}/{s['runs']}",
+                     _fmt(s["first_solution_time_s"]["median"], ".3f"),
+                     _fmt(s["first_solution_propagations"]["median"], ".0f"),
+                     _fmt(s["best_cost"]["median"], ".3f")))
+    ratios = summary.get("ratios_rrbt_over_bbt")
+    if ratios and any(v is not None for v in ratios.values()):
+        def ratio(k, spec):
+            return "-" if ratios[k] is None else format(ratios[k], spec) + "x"
+
+        rows.append(("rrbt/bbt", "", ratio("first_solution_time_s", ".2f"),
+                     ratio("first_solution_propagations", ".2f"), ratio("best_cost", ".3f")))
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(head)]
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    return "\n".join([line(head), *(line(r) for r in rows)])
+
+
+def _write_csv(path: Path, records: Sequence[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    for r in records:
+        w.writerow(["" if r.get(c) is None else repr(r[c]) if isinstance(r[c], float)
+                    else r[c] for c in CSV_COLUMNS])
+    _atomic_write(path, buf.getvalue())
+
+
+# ------------------------------------------------------------------------------------------
+# figures
+def cost_curves(records: Sequence[dict], grid: np.ndarray) -> np.ndarray:
+    """Best cost of every run on ``grid`` (rows: runs), NaN where it has no solution yet."""
+    out = np.full((len(records), len(grid)), np.nan)
+    for i, r in enumerate(records):
+        tr = r.get("trace") or []
+        if not tr:
+            continue
+        t, c = np.asarray(tr, dtype=float).T
+        idx = np.searchsorted(t, grid, side="right") - 1
+        ok = idx >= 0
+        out[i, ok] = c[idx[ok]]
+    return out
+
+
+def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filename,
+                        t_max: float | None = None, title: str = "") -> None:
+    """Median best cost over time per planner, IQR band, and the fraction solved.
+
+    Every run is put on a common time grid ``[0, t_max]``; a run without a solution yet
+    is missing (not counted) in the median and quartiles of the cost, and counts as not
+    solved in the lower panel.
+    """
+    from bbt.plotting import plt  # pyplot with the Agg backend
+
+    if t_max is None or not t_max > 0:
+        t_max = max((r["elapsed_s"] for r in records), default=1.0) or 1.0
+    grid = np.linspace(0.0, t_max, 400)
+    fig, (ax, axf) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
+    for i, name in enumerate(planners):
+        rs = [r for r in records if r["planner"] == name]
+        if not rs:
+            continue
+        color = f"C{i}"
+        cur = cost_curves(rs, grid)
+        solved = np.isfinite(cur)
+        frac = solved.mean(axis=0)
+        have = solved.any(axis=0)
+        med = np.full(len(grid), np.nan)
+        q1 = np.full(len(grid), np.nan)
+        q3 = np.full(len(grid), np.nan)
+        if have.any():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med[have] = np.nanmedian(cur[:, have], axis=0)
+                q1[have], q3[have] = np.nanpercentile(cur[:, have], [25, 75], axis=0)
+        n_solved = sum(1 for r in rs if r["status"] == "solved")
+        ax.plot(grid, med, color=color, lw=1.8,
+                label=f"{name.upper()} median ({n_solved}/{len(rs)} solved)")
+        ax.fill_between(grid, q1, q3, color=color, alpha=0.25, lw=0, label=f"{name.upper()} IQR")
+        axf.step(grid, frac, where="post", color=color, lw=1.5, label=name.upper())
+    ax.set_ylabel("best cost (median, IQR band)\nover runs solved so far", fontsize=8)
+    ax.set_title(title or "best cost over time", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    axf.set_ylim(-0.05, 1.05)
+    axf.set_ylabel("fraction solved")
+    axf.set_xlabel("time [s]")
+    axf.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(filename, dpi=150)
+    plt.close(fig)
+
+
+def plot_first_solution(records: Sequence[dict], planners: Sequence[str], filename,
+                        title: str = "") -> None:
+    """Box plot with the individual runs of time and propagations to the first solution."""
+    from bbt.plotting import plt  # pyplot with the Agg backend
+
+    fig, axes = plt.subplots(1, 2, figsize=(8, 4))
+    rng = np.random.default_rng(0)
+    for ax, k, label in ((axes[0], "first_solution_time_s", "time to first solution [s]"),
+                         (axes[1], "first_solution_propagations",
+                          "propagations to first solution")):
+        data = [[r[k] for r in records if r["planner"] == name and r[k] is not None]
+                for name in planners]
+        pos = np.arange(1, len(planners) + 1)
+        nonempty = [i for i, d in enumerate(data) if d]
+        if nonempty:
+            ax.boxplot([data[i] for i in nonempty], positions=pos[nonempty], widths=0.5,
+                       showfliers=False)
+        for i, d in enumerate(data):
+            if d:
+                ax.plot(pos[i] + rng.uniform(-0.12, 0.12, len(d)), d, "o", color=f"C{i}",
+                        alpha=0.7, ms=4)
+        ax.set_xticks(pos)
+        ax.set_xticklabels([
+            f"{n.upper()}\n{len(d)}/{sum(1 for r in records if r['planner'] == n)} solved"
+            for n, d in zip(planners, data, strict=True)])
+        ax.set_xlim(0.4, len(planners) + 0.6)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(title or "first solution", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(filename, dpi=150)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------
+# execution
+def _run_sequential(tasks, args, on_result, on_error) -> None:
+    for planner, seed in tasks:
+        try:
+            rec = run_one(*args(planner, seed))
+        except KeyboardInterrupt:
+            raise
+        except Exception as exc:  # noqa: BLE001 - one failed run must not lose the sweep
+            on_error(planner, seed, exc)
+            continue
+        on_result(planner, seed, rec)
+
+
+def _ignore_sigint() -> None:
+    """Run on local workers: Ctrl-C is handled by the sweep, which closes the cluster."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_dask(tasks, args, on_result, on_error, *, workers: int | None,
+              scheduler: str | None) -> None:
+    import distributed
+    from distributed import as_completed
+
+    with contextlib.ExitStack() as stack:
+        if scheduler is not None:
+            try:
+                client = stack.enter_context(distributed.Client(scheduler, timeout="10s"))
+            except (OSError, TimeoutError) as exc:
+                raise CompareError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+        else:
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=None, silence_logs=logging.ERROR,
+                env={"OPENBLAS_NUM_THREADS": "1"}))
+            client = stack.enter_context(distributed.Client(cluster))
+            with contextlib.suppress(Exception):
+                client.run(_ignore_sigint)
+        futures = {}
+        for planner, seed in tasks:
+            fut = client.submit(run_one, *args(planner, seed), pure=False,
+                                key=f"bbt-compare-{planner}-seed{seed}-{os.urandom(4).hex()}")
+            futures[fut] = (planner, seed)
+        try:
+            for fut in as_completed(list(futures)):
+                planner, seed = futures.pop(fut)
+                try:
+                    rec = fut.result()
+                except Exception as exc:  # noqa: BLE001
+                    on_error(planner, seed, exc)
+                    continue
+                on_result(planner, seed, rec)
+        finally:
+            if futures:
+                with contextlib.suppress(Exception):
+                    client.cancel(list(futures))
+
+
+# ------------------------------------------------------------------------------------------
+@dataclass
+class CompareResult:
+    """What :func:`compare` did and wrote.
+
+    Attributes
+    ----------
+    records : list of dict
+        The records of the finished runs (run now or loaded), planner-major, by seed.
+    summary : dict
+        The content of ``summary.json``.
+    table : str
+        The printed table (see :func:`format_table`).
+    out : pathlib.Path
+        The output folder.
+    ran, loaded : list of (str, int)
+        The ``(planner, seed)`` pairs run now and those loaded from ``runs/``.
+    failed : dict
+        ``(planner, seed) -> error message`` of runs that raised (not recorded).
+    interrupted : bool
+        The sweep was interrupted (Ctrl-C); the finished runs are kept.
+    """
+
+    records: list[dict]
+    summary: dict
+    table: str
+    out: Path
+    ran: list[tuple[str, int]] = field(default_factory=list)
+    loaded: list[tuple[str, int]] = field(default_factory=list)
+    failed: dict = field(default_factory=dict)
+    interrupted: bool = False
+
+    @property
+    def any_solved(self) -> bool:
+        """At least one run found a solution."""
+        return any(r["status"] == "solved" for r in self.records)
+
+    @property
+    def complete(self) -> bool:
+        """Every ``(planner, seed)`` pair of the sweep has a record."""
+        return not self.interrupted and not self.failed
+
+
+def _check(planners, seeds, time_limit, max_samples, stop, workers, scheduler):
+    from bbt.planners import PLANNERS
+
+    if isinstance(planners, str):
+        planners = planners.split(",")
+    names = [p.strip() for p in planners]
+    if not names or any(not p for p in names):
+        raise CompareError("--planners: give a comma-separated list, e.g. bbt,rrbt")
+    for p in names:
+        if p not in PLANNERS:
+            raise CompareError(f"--planners: unknown planner {p!r} "
+                               f"(available: {', '.join(sorted(PLANNERS))})")
+    if len(set(names)) != len(names):
+        raise CompareError(f"--planners: duplicate planner in {','.join(names)}")
+    if isinstance(seeds, int | np.integer):
+        if seeds < 1:
+            raise CompareError(f"--seeds: must be >= 1, got {seeds}")
+        seed_list = list(range(int(seeds)))
+    else:
+        seed_list = [int(s) for s in seeds]
+        if not seed_list or any(s < 0 for s in seed_list) or len(set(seed_list)) != len(
+                seed_list):
+            raise CompareError("--seeds: give N >= 1 or distinct non-negative seeds")
+    if stop not in STOP_MODES:
+        raise CompareError(f"--stop: must be one of {', '.join(STOP_MODES)}, got {stop!r}")
+    if time_limit is not None and not (time_limit > 0 and math.isfinite(time_limit)):
+        raise CompareError(f"--time-limit: must be a positive finite number, got {time_limit}")
+    if max_samples is not None and max_samples < 0:
+        raise CompareError(f"--samples: must be >= 0, got {max_samples}")
+    if workers is not None and scheduler is not None:
+        raise CompareError("--workers and --scheduler are mutually exclusive")
+    if workers is not None and workers < 1:
+        raise CompareError(f"--workers: must be >= 1, got {workers}")
+    return names, seed_list
+
+
+def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
+            seeds: int | Sequence[int] = 5, time_limit: float | None = None, *,
+            max_samples: int | None = None, stop: str = "time",
+            overrides: Sequence[str] | None = None, workers: int | None = None,
+            scheduler: str | None = None, out: str | Path, force: bool = False,
+            progress: bool = False, plots: bool = True,
+            on_run: Callable[[dict], None] | None = None) -> CompareResult:
+    """Run every ``(planner, seed)`` pair of a sweep and write its records and summary.
+
+    Parameters
+    ----------
+    config : str or pathlib.Path
+        Problem file (TOML).  Workers load it themselves, so with ``scheduler`` it must be
+        readable at the same (absolute) path on the workers' machines.
+    planners : sequence of str or str
+        Planner names (``"bbt"``, ``"rrbt"``), or a comma-separated string.
+    seeds : int or sequence of int
+        ``N`` runs seeds ``0 .. N-1``; a sequence gives the seeds explicitly.
+    time_limit : float, optional
+        Wall-clock budget per run in seconds (``None``: the file's ``planner.time_limit``).
+        Required, here or in the file, when ``stop="time"``.
+    max_samples : int, optional
+        Sample budget per run (``None``: the file's ``planner.max_samples``).
+    stop : {"time", "first", "exhaust"}
+        Stop mode of every run; ``"time"`` (default) runs each planner for the whole budget
+        so that the cost-over-time curves are meaningful.
+    overrides : sequence of str, optional
+        ``KEY=VALUE`` overrides of problem-file keys (as ``bbt plan --set``).
+    workers : int, optional
+        Run on a local Dask cluster of ``workers`` single-threaded worker processes.
+    scheduler : str, optional
+        Run on an existing Dask cluster (scheduler address, e.g. ``tcp://host:8786``).
+        Without ``workers`` and ``scheduler`` the runs are done here, one after the other.
+    out : str or pathlib.Path
+        Output folder (created).
+    force : bool
+        Rerun every pair even if its record exists.
+    progress : bool
+        Show a progress bar over the runs on stderr.
+    plots : bool
+        Write ``cost_over_time.png`` and ``first_solution.png``.
+    on_run : callable, optional
+        Called with each record the moment its run finishes (after it is saved).
+
+    Returns
+    -------
+    CompareResult
+        Records, summary, table and bookkeeping; see :class:`CompareResult`.
+
+    Raises
+    ------
+    bbt.config.ConfigError
+        The problem file (with the overrides) cannot be used.
+    CompareError
+        Bad sweep parameters (unknown planner, ``seeds < 1``, ``stop="time"`` without a
+        time limit, both ``workers`` and ``scheduler``, unreachable scheduler).
+
+    Notes
+    -----
+    Each finished run is written at once to ``out/runs/{planner}-seed{seed}.json``
+    (atomically); runs whose record exists with the same :func:`sweep_key` are loaded
+    instead of rerun.  On ``KeyboardInterrupt`` the pending runs are cancelled, and the
+    summary, CSV and figures of the finished runs are written anyway
+    (``CompareResult.interrupted`` is set).
+    """
+    from bbt.api import termination_from_config
+    from bbt.config import load_problem
+
+    names, seed_list = _check(planners, seeds, time_limit, max_samples, stop, workers,
+                              scheduler)
+    overrides = list(overrides or [])
+    config = Path(config)
+    problem, pc = load_problem(config, overrides)          # ConfigError: bad input
+    eff_time = time_limit if time_limit is not None else pc.time_limit
+    if stop == "time" and eff_time is None:
+        raise CompareError("--time-limit: required with stop 'time' (the default of "
+                           "compare), or give planner.time_limit in the file")
+    try:
+        termination_from_config(pc, stop=stop, time_limit=time_limit, max_samples=max_samples)
+    except ValueError as exc:
+        raise CompareError(str(exc)) from None
+
+    out = Path(out)
+    runs_dir = out / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    config_abs = str(config.resolve())
+    key = sweep_key(config, overrides, time_limit, max_samples, stop)
+
+    pairs = [(p, s) for s in seed_list for p in names]      # interleave planners per seed
+    done: dict[tuple[str, int], dict] = {}
+    loaded: list[tuple[str, int]] = []
+    if not force:
+        for p, s in pairs:
+            rec = _load_record(runs_dir / run_filename(p, s), p, s, key)
+            if rec is not None:
+                done[(p, s)] = rec
+                loaded.append((p, s))
+    todo = [ps for ps in pairs if ps not in done]
+    ran: list[tuple[str, int]] = []
+    failed: dict[tuple[str, int], str] = {}
+    interrupted = False
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(pairs), initial=len(loaded), desc="runs", unit="run",
+               file=sys.stderr, disable=not progress, dynamic_ncols=True)
+
+    def args(planner, seed):
+        return (config_abs, overrides, planner, seed, time_limit, max_samples, stop)
+
+    def on_result(planner, seed, rec):
+        rec = dict(rec)
+        rec["key"] = key
+        rec["config"] = config_abs
+        _atomic_write(runs_dir / run_filename(planner, seed), json.dumps(rec, indent=1))
+        done[(planner, seed)] = rec
+        ran.append((planner, seed))
+        bar.set_postfix_str(f"{planner} seed {seed}: {rec['status']}", refresh=False)
+        bar.update(1)
+        if on_run is not None:
+            on_run(rec)
+
+    def on_error(planner, seed, exc):
+        msg = f"{type(exc).__name__}: {exc}"
+        failed[(planner, seed)] = msg
+        bar.write(f"bbt compare: {planner} seed {seed} failed: {msg}", file=sys.stderr)
+        bar.update(1)
+
+    try:
+        if todo:
+            if workers is None and scheduler is None:
+                _run_sequential(todo, args, on_result, on_error)
+            else:
+                _run_dask(todo, args, on_result, on_error, workers=workers,
+                          scheduler=scheduler)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+
+    records = [done[ps] for ps in sorted(done, key=lambda ps: (names.index(ps[0]), ps[1]))]
+    summary = summarize(records, names, runs_expected=len(seed_list))
+    summary = {
+        "problem": problem.name,
+        "config": config_abs,
+        "key": key,
+        "planners": names,
+        "seeds": seed_list,
+        "runs_total": len(pairs),
+        "runs_done": len(records),
+        "interrupted": interrupted,
+        "failed": [{"planner": p, "seed": s, "error": m} for (p, s), m in failed.items()],
+        "missing": [{"planner": p, "seed": s} for p, s in pairs if (p, s) not in done],
+        **summary,
+    }
+    _atomic_write(out / "summary.json", json.dumps(summary, indent=1))
+    _write_csv(out / "runs.csv", records)
+    if plots:
+        what = f"{problem.name}: {len(seed_list)} seeds, stop {stop}"
+        if time_limit is not None:
+            what += f", {time_limit:g} s"
+        t_max = eff_time if stop == "time" else None
+        plot_cost_over_time(records, names, out / "cost_over_time.png", t_max=t_max,
+                            title=f"{what}: best cost over time")
+        plot_first_solution(records, names, out / "first_solution.png",
+                            title=f"{what}: first solution")
+    return CompareResult(records=records, summary=summary, table=format_table(summary),
+                         out=out, ran=ran, loaded=loaded, failed=failed,
+                         interrupted=interrupted)
