@@ -111,11 +111,18 @@ class BeliefNode:
 
 
 class BeliefTree:
-    """All belief nodes, the Pareto set of each vertex, and AppendBelief with pruning."""
+    """All belief nodes, the Pareto set of each vertex, and AppendBelief with pruning.
 
-    def __init__(self, epsilon: float = 0.0, tol: float = 1e-10) -> None:
+    ``order="cost"`` replaces the partial order by cost alone (one node per vertex): the
+    ablation that shows why the partial order matters.
+    """
+
+    def __init__(self, epsilon: float = 0.0, tol: float = 1e-10, order: str = "partial") -> None:
         if epsilon < 0 or not np.isfinite(epsilon):
             raise ValueError(f"epsilon must be a finite number >= 0, got {epsilon}")
+        if order not in ("partial", "cost"):
+            raise ValueError(f"order must be 'partial' or 'cost', got {order!r}")
+        self.order = order
         self.epsilon = float(epsilon)
         self.tol = float(tol)
         self.nodes: list[BeliefNode] = []
@@ -155,7 +162,13 @@ class BeliefTree:
         eps, tol = self.epsilon, self.tol
         if members:
             costs, Ps, Pts = self._stack(vertex)
-            theirs, ours = dominance_relations(costs, Ps, Pts, cost, P, Pt, eps, tol)
+            if self.order == "cost":
+                # Ablation: a total order on cost alone, one node per vertex (what planners
+                # without the partial order of beliefs do).
+                theirs = costs <= cost + tol * max(abs(cost), 1.0)
+                ours = ~theirs
+            else:
+                theirs, ours = dominance_relations(costs, Ps, Pts, cost, P, Pt, eps, tol)
             if theirs.any():
                 return None
             for nid in [members[j] for j in np.flatnonzero(ours)]:

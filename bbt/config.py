@@ -153,6 +153,7 @@ class PlannerConfig(_Strict):
     epsilon: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
     chunk: Annotated[int, Field(ge=1)] = 256
     reexpand: bool = False
+    order: Literal["partial", "cost"] = "partial"
     metric_weights: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] | None = None
     max_samples: Annotated[int, Field(ge=0)] | None = 1000
     time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None

@@ -71,6 +71,7 @@ class PlannerSettings:
     epsilon: float = 0.0            # relaxation of the partial order (RRBT), >= 0
     chunk: int = 256                # (node, edge) pairs per batched propagation call, >= 1
     reexpand: bool = False          # re-propagate re-queued nodes along edges already done
+    order: str = "partial"          # "partial" (Bry & Roy) | "cost" (ablation: cost only)
     metric_weights: list | None = None
 
     def __post_init__(self) -> None:
@@ -129,7 +130,7 @@ class BeliefPlanner:
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)
-        self.tree = BeliefTree(epsilon=s.epsilon)
+        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order)
         self.prop = Propagator(self.model, problem.R, self.chance)
         self.stats = RunStats()
         self.v_start = self.graph.add_vertex(problem.x0)
