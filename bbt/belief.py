@@ -108,6 +108,7 @@ class BeliefNode:
     alive: bool = True
     children: list[int] = field(default_factory=list)
     expanded: int = 0     # how many of its vertex's out-edges it was propagated along
+    pruned_at: int = -1   # number of nodes created when it was pruned (-1: alive)
 
 
 class BeliefTree:
@@ -195,6 +196,7 @@ class BeliefTree:
             if not node.alive:
                 continue
             node.alive = False
+            node.pruned_at = len(self.nodes)
             self.at_vertex[node.vertex].remove(nid)
             self._stacks.pop(node.vertex, None)
             count += 1

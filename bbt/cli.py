@@ -1,4 +1,5 @@
-"""Command line: ``bbt plan``, ``bbt demo`` (also ``python -m bbt``).
+"""Command line: ``bbt plan``, ``bbt simulate``, ``bbt compare``, ``bbt demo``
+(also ``python -m bbt``).
 
 Exit codes: 0 solved, 1 no solution within the budget, 2 bad input (one line on stderr
 naming the file and the field, no traceback).
@@ -68,6 +69,8 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a problem-file key, e.g. --set chance.delta=0.1")
     pp.add_argument("--json", type=Path, default=None, metavar="FILE", help="write results")
+    pp.add_argument("--save", type=Path, default=None, metavar="PLAN",
+                    help="write an executable plan file (for bbt simulate)")
     pp.add_argument("--plot", type=Path, default=None, metavar="FILE", help="write a figure")
     pp.add_argument("--validate", type=_nonneg_int, default=0, metavar="RUNS",
                     help="closed-loop Monte-Carlo runs of the plan")
@@ -97,6 +100,16 @@ def _parser() -> argparse.ArgumentParser:
     pc.add_argument("--force", action="store_true", help="rerun runs already recorded")
     pc.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress bar on stderr (default: when stderr is a terminal)")
+
+    ps = sub.add_parser("simulate", help="closed-loop Monte-Carlo execution of a saved plan")
+    ps.add_argument("plan", type=Path, help="plan file written by bbt plan --save")
+    ps.add_argument("--runs", type=_nonneg_int, default=500, help="simulated runs (default 500)")
+    ps.add_argument("--seed", type=_nonneg_int, default=0)
+    ps.add_argument("--noise-at", choices=["true", "nominal"], default="true",
+                    help="sensing noise at the true position (default) or at the nominal one "
+                         "(what the prediction assumed)")
+    ps.add_argument("--json", type=Path, default=None, metavar="FILE")
+    ps.add_argument("--plot", type=Path, default=None, metavar="FILE")
 
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
@@ -154,12 +167,13 @@ def _summary(result, problem, sim=None) -> str:
 
 def _run_plan(args) -> int:
     from bbt.api import plan
-    from bbt.config import ConfigError, load_problem
+    from bbt.config import ConfigError, apply_overrides, parse_toml, problem_from_dict
 
     show = sys.stderr.isatty() if args.progress is None else args.progress
     progress = ProgressLine() if show else None
     try:
-        problem, pc = load_problem(args.config, args.set)
+        document = apply_overrides(parse_toml(args.config), args.set, str(args.config))
+        problem, pc = problem_from_dict(document, source=str(args.config))
         result = plan(problem, pc, planner=args.planner, seed=args.seed, stop=args.stop,
                       time_limit=args.time_limit, max_samples=args.samples, progress=progress)
     except (ConfigError, ValueError) as exc:
@@ -186,7 +200,48 @@ def _run_plan(args) -> int:
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         plot_result(result, problem, args.plot, sim=sim)
+    if args.save is not None:
+        if result.path is None:
+            print(f"bbt: no solution, so no plan file written to {args.save}", file=sys.stderr)
+        else:
+            from bbt.planfile import save_plan
+
+            save_plan(args.save, result, document, source=str(args.config))
+    if result.interrupted:
+        print("bbt: interrupted; results are those found so far", file=sys.stderr)
     return EXIT_SOLVED if result else EXIT_NO_SOLUTION
+
+
+def _run_simulate(args) -> int:
+    from bbt.planfile import PlanFileError, load_plan
+    from bbt.simulate import simulate_plan
+
+    if args.runs < 1:
+        raise BadInput("--runs must be at least 1")
+    try:
+        problem, path, doc = load_plan(args.plan)
+    except PlanFileError as exc:
+        raise BadInput(str(exc)) from None
+    sim = simulate_plan(path, problem, runs=args.runs, seed=args.seed, noise_at=args.noise_at)
+    report = sim.report(path)
+    print(f"{args.plan}: {problem.name}, {doc['planner'].upper()} seed {doc['seed']}, "
+          f"{len(path.controls)} steps, {sim.runs} runs (sensing noise at the "
+          f"{args.noise_at} position)")
+    print(f"  per-step collision rate max {sim.collision_rate_max_step:.4f} "
+          f"(predicted max {path.max_collision_probability:.4f}, delta {problem.delta}); "
+          f"runs that ever collide {sim.collision_rate_any:.4f}")
+    print(f"  position covariance, empirical vs predicted: max relative error "
+          f"{report['position_cov_rel_error_max']:.3f}, final "
+          f"{report['position_cov_rel_error_final']:.3f}")
+    if args.json is not None:
+        write_doc = {"plan": str(args.plan), **report}
+        _atomic_write(args.json, json.dumps(write_doc, indent=1))
+    if args.plot is not None:
+        from bbt.plotting import plot_simulation
+
+        args.plot.parent.mkdir(parents=True, exist_ok=True)
+        plot_simulation(path, problem, sim, args.plot)
+    return EXIT_SOLVED
 
 
 def _run_demo(args) -> int:
@@ -274,6 +329,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run_plan(args)
         if args.command == "demo":
             return _run_demo(args)
+        if args.command == "simulate":
+            return _run_simulate(args)
         if args.command == "compare":
             return _run_compare(args)
     except BadInput as exc:

@@ -16,7 +16,8 @@ from matplotlib.patches import Ellipse  # noqa: E402
 from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
 
 __all__ = ["draw_environment", "draw_graph", "draw_belief_tree", "draw_plan",
-           "draw_simulation", "plot_result", "plot_cost_over_time", "ellipse"]
+           "draw_simulation", "plot_result", "plot_simulation", "plot_cost_over_time",
+           "ellipse"]
 
 
 def ellipse(mean, cov, nsig: float = 2.0, **kw) -> Ellipse:
@@ -132,5 +133,41 @@ def plot_cost_over_time(traces: dict, filename=None, title="best cost over time"
     fig.tight_layout()
     if filename is not None:
         fig.savefig(filename, dpi=150)
+        plt.close(fig)
+    return fig
+
+
+def plot_simulation(path, problem, sim, filename=None):
+    """Simulated runs around the mean path, and predicted versus empirical position std."""
+    pos = list(problem.model.position)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5.5),
+                                  gridspec_kw={"width_ratios": [1.1, 1]})
+    draw_environment(ax, problem.environment)
+    draw_simulation(ax, sim, pos, max_runs=200)
+    draw_plan(ax, path, pos)
+    _endpoints(ax, problem)
+    ax.set_title(f"{problem.name}: {sim.runs} closed-loop runs, per-step collision rate max "
+                 f"{sim.collision_rate_max_step:.3f} (delta {problem.delta})", fontsize=9)
+    ax.legend(loc="upper right", fontsize=7)
+    t = np.concatenate([[0.0], np.cumsum(path.dts)])
+    for j, (i, name) in enumerate(zip(pos, ("x", "y"), strict=True)):
+        ax2.plot(t, np.sqrt(path.P[:, i, i]), color=f"C{j}", lw=1.5,
+                 label=f"predicted std {name}")
+        ax2.plot(t, np.sqrt(sim.empirical_cov[:, i, i]), "--", color=f"C{j}", lw=1.2,
+                 label=f"empirical std {name}")
+    ax3 = ax2.twinx()
+    ax3.plot(t, sim.collision_rate_per_step, color="C3", lw=0.8, alpha=0.7,
+             label="collision rate")
+    ax3.plot(t, path.probs, ":", color="C3", lw=0.8, label="predicted P(collision)")
+    ax3.axhline(problem.delta, color="C3", lw=0.6, ls="-.")
+    ax3.set_ylabel("collision rate", color="C3")
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("position std")
+    h1, l1 = ax2.get_legend_handles_labels()
+    h2, l2 = ax3.get_legend_handles_labels()
+    ax2.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
+    fig.tight_layout()
+    if filename is not None:
+        fig.savefig(filename, dpi=140)
         plt.close(fig)
     return fig

@@ -45,6 +45,31 @@ class SimulationResult:
         return {"runs": self.runs, "collision_rate_max_step": self.collision_rate_max_step,
                 "collision_rate_any": self.collision_rate_any}
 
+    def report(self, path, position=(0, 1)) -> dict:
+        """Summary plus per-step predicted versus empirical covariances and collision rates.
+
+        ``position_cov_rel_error[k] = ||S_k - P_k||_F / ||P_k||_F`` on the position block,
+        with ``S_k`` the empirical and ``P_k`` the predicted covariance.
+        """
+        ix = np.ix_(list(position), list(position))
+        pred = np.array([Pk[ix] for Pk in path.P])
+        emp = np.array([Sk[ix] for Sk in self.empirical_cov])
+        rel = np.linalg.norm(emp - pred, axis=(1, 2)) / np.maximum(
+            np.linalg.norm(pred, axis=(1, 2)), 1e-300)
+        return {
+            **self.summary(),
+            "predicted_max_collision_probability": float(np.max(path.probs)),
+            "position_cov_rel_error_max": float(rel.max()),
+            "position_cov_rel_error_final": float(rel[-1]),
+            "per_step": {
+                "collision_rate": self.collision_rate_per_step.tolist(),
+                "predicted_collision_probability": np.asarray(path.probs).tolist(),
+                "predicted_position_cov": pred.tolist(),
+                "empirical_position_cov": emp.tolist(),
+                "position_cov_rel_error": rel.tolist(),
+            },
+        }
+
 
 def _wrap_errors(model, err: np.ndarray) -> np.ndarray:
     ang = getattr(model, "angle_indices", None)
