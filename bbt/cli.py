@@ -111,6 +111,12 @@ def _parser() -> argparse.ArgumentParser:
     ps.add_argument("--json", type=Path, default=None, metavar="FILE")
     ps.add_argument("--plot", type=Path, default=None, metavar="FILE")
 
+    pb = sub.add_parser("bench", help="performance benchmarks (figures, not tests)")
+    pb.add_argument("what", choices=["propagation"], help="what to measure")
+    pb.add_argument("--pairs", type=_nonneg_int, default=1000)
+    pb.add_argument("--steps", type=_nonneg_int, default=50)
+    pb.add_argument("--json", type=Path, default=None, metavar="FILE")
+
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
     pd.add_argument("--seed", type=_nonneg_int, default=0)
@@ -244,6 +250,23 @@ def _run_simulate(args) -> int:
     return EXIT_SOLVED
 
 
+def _run_bench(args) -> int:
+    from bbt.bench import bench_propagation
+
+    if args.pairs < 1 or args.steps < 1:
+        raise BadInput("--pairs and --steps must be at least 1")
+    r = bench_propagation(pairs=args.pairs, steps=args.steps)
+    print(f"covariance propagation, 4x4 double integrator, {r['pairs']} pairs x "
+          f"{r['steps_per_pair']} steps (OPENBLAS_NUM_THREADS="
+          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})")
+    print(f"  batched engine   {r['batched_steps_per_s']:12,.0f} steps/s")
+    print(f"  per-pair loop    {r['loop_steps_per_s']:12,.0f} steps/s")
+    print(f"  ratio            {r['speedup']:12.1f}x")
+    if args.json is not None:
+        _atomic_write(args.json, json.dumps(r, indent=1))
+    return EXIT_SOLVED
+
+
 def _run_demo(args) -> int:
     from importlib import resources
 
@@ -331,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run_demo(args)
         if args.command == "simulate":
             return _run_simulate(args)
+        if args.command == "bench":
+            return _run_bench(args)
         if args.command == "compare":
             return _run_compare(args)
     except BadInput as exc:

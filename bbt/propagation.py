@@ -167,13 +167,18 @@ def propagate_batch(
         Acl = A + B @ K
         KRK = np.swapaxes(K, -1, -2) @ R @ K
     else:
+        # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
+        # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
         Kc = sorted_edges[0].K
         A_c = prop.model.A
         Acl_c = A_c + prop.model.B @ Kc
-        KRK_c = Kc.T @ R @ Kc
-        GG_c = prop.GG
+        KA_T = np.kron(A_c, A_c).T
+        KAcl_T = np.kron(Acl_c, Acl_c).T
+        KRK_flat = (Kc.T @ R @ Kc).T.reshape(-1)
+        GG_flat = prop.GG.reshape(-1)
     C = prop.C
     eye_ny = np.eye(ny)
+    c_is_identity = C.shape == (n, n) and np.array_equal(C, np.eye(n))
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
     pcov = np.zeros((N, Tmax + 1, 2, 2))
@@ -191,16 +196,26 @@ def propagate_batch(
         if tv:
             Ak, Aclk, GGk = A[:a, k], Acl[:a, k], GG[:a, k]
             fb_cost[:a] += np.einsum("bij,bji->b", KRK[:a, k], Ph_a)
+            Pm = Ak @ Pt_a @ np.swapaxes(Ak, -1, -2) + GGk
         else:
-            Ak, Aclk, GGk = A_c, Acl_c, GG_c
-            fb_cost[:a] += np.einsum("ij,bji->b", KRK_c, Ph_a)
-        Pm = Ak @ Pt_a @ np.swapaxes(Ak, -1, -2) + GGk
-        CPm = C @ Pm
-        S = CPm @ C.T + noise_var[:a, k + 1, None, None] * eye_ny
-        LT = np.linalg.solve(S, CPm)               # (a, ny, n) = L'
-        LCPm = np.swapaxes(LT, -1, -2) @ CPm       # L C Pm
-        Pt[:a] = _sym(Pm - LCPm)
-        Ph[:a] = _sym(Aclk @ Ph_a @ np.swapaxes(Aclk, -1, -2) + LCPm)
+            fb_cost[:a] += Ph_a.reshape(a, -1) @ KRK_flat
+            Pm = (Pt_a.reshape(a, -1) @ KA_T + GG_flat).reshape(a, n, n)
+        var = noise_var[:a, k + 1, None, None]
+        if c_is_identity:
+            # S = Pm + v I,  P~+ = (I - L) Pm = v S^-1 Pm,  L C Pm = Pm - P~+
+            Pt_new = _sym(var * np.linalg.solve(Pm + var * eye_ny, Pm))
+            LCPm = Pm - Pt_new
+        else:
+            CPm = C @ Pm
+            S = CPm @ C.T + var * eye_ny
+            LT = np.linalg.solve(S, CPm)               # (a, ny, n) = L'
+            LCPm = np.swapaxes(LT, -1, -2) @ CPm       # L C Pm
+            Pt_new = _sym(Pm - LCPm)
+        Pt[:a] = Pt_new
+        if tv:
+            Ph[:a] = _sym(Aclk @ Ph_a @ np.swapaxes(Aclk, -1, -2) + LCPm)
+        else:
+            Ph[:a] = _sym((Ph_a.reshape(a, -1) @ KAcl_T).reshape(a, n, n) + LCPm)
         pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
     P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
