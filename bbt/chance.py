@@ -180,6 +180,7 @@ class MonteCarloChance:
         z.setflags(write=False)
         self.z = z
         self.radius = float(np.sqrt(np.max(np.einsum("ij,ij->i", z, z))))
+        self._norms = np.sort(np.sqrt(np.einsum("ij,ij->i", z, z)))
 
     def __repr__(self) -> str:
         return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
@@ -199,10 +200,29 @@ class MonteCarloChance:
         reach = self.radius * np.sqrt(lam) * (1.0 + 1e-9)
         return clearance > reach + 4.0 * self.environment.tolerance
 
+    def _radial_bound(self, l11, l21, l22, clearance) -> np.ndarray:
+        """Upper bound on the number of samples in collision: a sample ``mu + L z`` can only
+        collide if ``||L z|| >= clearance``, hence ``||z|| >= clearance / sqrt(lambda_max)``;
+        the count of such ``z`` comes from the sorted sample norms."""
+        a = l11 * l11
+        b = l11 * l21
+        c = l21 * l21 + l22 * l22
+        lam = 0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = (clearance - 4.0 * self.environment.tolerance) / (np.sqrt(lam) * (1.0 + 1e-9))
+        d = np.where(np.isnan(d), 0.0, d)
+        return self.samples - np.searchsorted(self._norms, d, side="left")
+
     def probabilities(
-        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None,
+        decide: bool = False,
     ) -> np.ndarray:
         """Monte Carlo collision probability per step; see the class docstring.
+
+        With ``decide=True`` (used by the planner, which only needs ``< delta``), steps whose
+        radial bound on the number of colliding samples already gives an estimate below
+        ``delta`` are not tested: they get that bound, an upper bound of the estimate, so
+        ``p < delta`` decides exactly as the full evaluation would.
 
         Parameters
         ----------
@@ -224,6 +244,11 @@ class MonteCarloChance:
             return prob
         l11, l21, l22 = chol2(sig)
         todo = np.arange(S) if clr is None else np.flatnonzero(~self._skip(l11, l21, l22, clr))
+        if todo.size and decide and clr is not None:
+            bound = self._radial_bound(l11[todo], l21[todo], l22[todo], clr[todo])
+            sure = bound < self.delta * self.samples
+            prob[todo[sure]] = bound[sure] / self.samples
+            todo = todo[~sure]
         if todo.size == 0:
             return prob
         # L^T per step, so that points = z @ L^T + mu, one batched matmul: (T, N, 2).

@@ -73,7 +73,8 @@ class BatchResult:
     P: np.ndarray           # (N, n, n) final state covariance
     Pt: np.ndarray          # (N, n, n) final estimation-error covariance
     cost: np.ndarray        # (N,) cost added along the edge (nominal + feedback)
-    max_prob: np.ndarray    # (N,) largest collision probability over the edge's steps
+    max_prob: np.ndarray    # (N,) largest collision probability (or an upper bound of it
+    #                         below delta, see Propagator.chance_probabilities) over the steps
     reason: np.ndarray      # (N,) int reason code (OK, CHANCE, NON_FINITE)
     steps: int              # total covariance steps computed
 
@@ -103,6 +104,19 @@ class Propagator:
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
         self.ny = self.C.shape[0]
+        import inspect
+
+        try:
+            self._decide = "decide" in inspect.signature(chance.probabilities).parameters
+        except (TypeError, ValueError):
+            self._decide = False
+
+    def chance_probabilities(self, means, covs, clearance):
+        """Collision probabilities for the accept/reject decision (may be upper bounds where
+        the evaluator can prove the estimate is below delta; see MonteCarloChance)."""
+        if self._decide:
+            return self.chance.probabilities(means, covs, clearance, decide=True)
+        return self.chance.probabilities(means, covs, clearance)
 
     # ------------------------------------------------------------------------------------
     def batch(self, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]) -> BatchResult:
@@ -229,7 +243,7 @@ def propagate_batch(
     mask &= ~bad[:, None]
     probs = np.zeros((N, Tmax + 1))
     if mask.any():
-        probs[mask] = prop.chance.probabilities(pos[mask], pcov[mask], clear[mask])
+        probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
     max_prob = probs.max(axis=1)
     viol = (probs >= prop.chance.delta).any(axis=1)
     reason = np.where(bad, NON_FINITE, np.where(viol, CHANCE, OK))

@@ -345,3 +345,25 @@ def test_property_satisfied_monotone_in_delta(items, d1, d2):
         s_lo = make_chance(method, _ENV, lo, samples=200).satisfied(means, covs)
         s_hi = make_chance(method, _ENV, hi, samples=200).satisfied(means, covs)
         assert (~s_lo | s_hi).all()  # satisfied at the tighter delta => at the looser one
+
+
+def test_decide_mode_gives_the_same_decisions_and_upper_bounds():
+    """decide=True may skip steps, but only where the estimate is provably below delta."""
+    from bbt.chance import MonteCarloChance
+    from bbt.environment import Environment, box
+
+    env = Environment([[0, 10], [0, 10]], [box(4, 4, 6, 6), box(0, 8, 3, 9)])
+    rng = np.random.default_rng(7)
+    S = 3000
+    means = rng.uniform(0.5, 9.5, (S, 2))
+    F = rng.standard_normal((S, 2, 2)) * rng.uniform(0.02, 0.6, (S, 1, 1))
+    covs = F @ np.swapaxes(F, 1, 2) + 1e-4 * np.eye(2)
+    clr = env.clearance(means)
+    for delta in (0.01, 0.05, 0.2):
+        mc = MonteCarloChance(env, delta, samples=500, seed=3)
+        exact = mc.probabilities(means, covs, clr)
+        fast = mc.probabilities(means, covs, clr, decide=True)
+        np.testing.assert_array_equal(exact < delta, fast < delta)
+        assert np.all(fast >= exact)
+        changed = fast != exact
+        assert changed.any() and np.all(fast[changed] < delta)
