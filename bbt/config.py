@@ -82,10 +82,22 @@ class Region(Shape):
 
 
 class ModelCfg(_Strict):
-    type: Literal["double_integrator", "single_integrator", "dubins"]
+    type: Literal["double_integrator", "single_integrator", "dubins", "symbolic"]
     dt: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 0.1
     turning_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     dims: Annotated[int, Field(ge=2)] | None = None
+    # type = "symbolic" only (bbt.models.symbolic.SymbolicModel; expressions parsed safely)
+    states: list[str] | None = None
+    controls: list[str] | None = None
+    dynamics: list[str] | None = None
+    position: list[str] | None = None
+    angles: list[str] | None = None
+    params: dict[str, Number] | None = None
+    measurement: list[str] | None = None
+
+
+_SYMBOLIC_KEYS = ("states", "controls", "dynamics", "position", "angles", "params",
+                  "measurement")
 
 
 class NoiseCfg(_Strict):
@@ -203,6 +215,11 @@ def _build_model(cfg: ProblemCfg):
 
     mt = cfg.model.type
     ps = cfg.noise.process_std
+    if mt == "symbolic":
+        return _build_symbolic(cfg)
+    for key in _SYMBOLIC_KEYS:
+        if getattr(cfg.model, key) is not None:
+            raise ProblemError(f"model.{key}", f'only for type = "symbolic", not {mt!r}')
     if mt == "double_integrator":
         if cfg.model.turning_radius is not None or cfg.model.dims is not None:
             raise ProblemError("model", "double_integrator takes only dt")
@@ -223,6 +240,35 @@ def _build_model(cfg: ProblemCfg):
         raise ProblemError("noise.process_std", f"dubins needs 3 values, got {len(ps)}")
     return DubinsModel(dt=cfg.model.dt, turning_radius=cfg.model.turning_radius or 1.0,
                        process_std=tuple(ps) if ps else (0.02, 0.02, 0.02))
+
+
+def _build_symbolic(cfg: ProblemCfg):
+    """``[model] type = "symbolic"``: a :class:`bbt.models.symbolic.SymbolicModel`."""
+    from bbt.models.symbolic import ModelError, SymbolicModel
+
+    mc = cfg.model
+    for key in ("turning_radius", "dims"):
+        if getattr(mc, key) is not None:
+            raise ProblemError(f"model.{key}", 'not used by type = "symbolic"')
+    for key in ("states", "controls", "dynamics", "position"):
+        if getattr(mc, key) is None:
+            raise ProblemError(f"model.{key}", 'required for type = "symbolic"')
+    n = len(mc.states)
+    ps = cfg.noise.process_std
+    if ps is None:
+        raise ProblemError("noise.process_std",
+                           f'required for type = "symbolic" ({n} values, one per state)')
+    if len(ps) != n:
+        raise ProblemError("noise.process_std",
+                           f"the symbolic model has {n} states, got {len(ps)} values")
+    try:
+        return SymbolicModel(states=mc.states, controls=mc.controls, dynamics=mc.dynamics,
+                             dt=mc.dt, position=mc.position, process_std=ps,
+                             measurement=mc.measurement, angles=mc.angles or (),
+                             params=mc.params)
+    except ModelError as exc:
+        where = "noise." if exc.field.startswith("process_std") else "model."
+        raise ProblemError(where + exc.field, exc.message) from None
 
 
 def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:

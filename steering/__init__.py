@@ -36,6 +36,7 @@ __all__ = [
 
 _REGISTRY: dict[str, str | Callable[..., Any]] = {
     "closed_form": "steering.linear:ClosedFormLinear",
+    "casadi": "steering.casadi_backend:CasadiSteering",
     "cvxpy": "steering.convex:ConvexLinear",
     "dubins": "steering.dubins:DubinsSteering",
 }
