@@ -83,6 +83,11 @@ def draw_simulation(ax, sim, pos=(0, 1), max_runs: int = 100) -> None:
 
 def _endpoints(ax, problem):
     pos = list(problem.model.position)
+    region = getattr(problem.goal, "region", None)
+    if region is not None:
+        ax.add_patch(MplPolygon(np.asarray(region.exterior.coords), closed=True,
+                                facecolor="#fdd0a2", edgecolor="#e6550d", alpha=0.5, lw=1.0,
+                                zorder=1, label=f"goal region (P >= {problem.goal.probability})"))
     s, g = problem.x0[pos], problem.goal.state[pos]
     ax.plot(*s, "s", color="#1f77b4", ms=7, zorder=7, label="start")
     ax.plot(*g, "*", color="#ff7f0e", ms=11, zorder=7, label="goal")

@@ -49,9 +49,17 @@ def check_covariance(name: str, M: np.ndarray, n: int, *, definite: bool = False
 
 @dataclass(frozen=True, eq=False)
 class Goal:
-    """The goal: the final mean must equal ``state``."""
+    """The goal: the final mean must equal ``state``.
+
+    Optional conditions on the final belief (see :mod:`bbt.goal`): ``region`` (a shapely
+    polygon) with ``probability`` (reach it with at least that probability), and
+    ``max_cov`` (the final state covariance must be no larger in the Loewner order).
+    """
 
     state: np.ndarray
+    region: object | None = None
+    probability: float | None = None
+    max_cov: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +103,26 @@ class Problem:
         g = np.asarray(self.goal.state, dtype=float)
         if g.shape != (n,) or not np.isfinite(g).all():
             raise ProblemError("goal.state", f"expected {n} finite numbers, got {g.tolist()}")
+        goal = self.goal
+        if (goal.region is None) != (goal.probability is None):
+            raise ProblemError("goal", "region and probability go together")
+        if goal.probability is not None and not 0.0 < float(goal.probability) < 1.0:
+            raise ProblemError("goal.probability",
+                               f"must lie strictly between 0 and 1, got {goal.probability}")
+        if goal.region is not None:
+            import shapely
+
+            px, py = g[list(self.model.position)]
+            if not shapely.intersects_xy(goal.region, px, py):
+                raise ProblemError("goal.region", "does not contain the goal position "
+                                   f"{[float(px), float(py)]}")
+            if self.chance_method == "gaussian_bound" and not goal.region.equals(
+                    goal.region.convex_hull):
+                raise ProblemError("goal.region", "must be convex with chance.method = "
+                                   "'gaussian_bound'")
+        max_cov = None
+        if goal.max_cov is not None:
+            max_cov = check_covariance("goal.max_cov", goal.max_cov, n)
         if not (0.0 < float(self.delta) < 1.0):
             raise ProblemError("chance.delta",
                                f"must lie strictly between 0 and 1, got {self.delta}")
@@ -126,7 +154,8 @@ class Problem:
         object.__setattr__(self, "Pt0", Pt0)
         object.__setattr__(self, "sample_low", lo)
         object.__setattr__(self, "sample_high", hi)
-        object.__setattr__(self, "goal", Goal(state=g))
+        object.__setattr__(self, "goal", Goal(state=g, region=goal.region,
+                                              probability=goal.probability, max_cov=max_cov))
 
     # -- factories for the problem's "how" parts -------------------------------------------
     def make_chance(self):
@@ -134,6 +163,15 @@ class Problem:
 
         return make_chance(self.chance_method, self.environment, self.delta,
                            samples=self.chance_samples, seed=self.chance_seed)
+
+    def make_goal_constraint(self):
+        """The :class:`bbt.goal.GoalConstraint` of this problem (inactive if none is set)."""
+        from bbt.goal import GoalConstraint
+
+        return GoalConstraint(region=self.goal.region, probability=self.goal.probability,
+                              max_cov=self.goal.max_cov, method=self.chance_method,
+                              samples=self.chance_samples, seed=self.chance_seed,
+                              position=tuple(self.model.position))
 
     def make_steering(self):
         import steering

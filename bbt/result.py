@@ -36,6 +36,7 @@ class PlanPath:
     cost: float
     A: np.ndarray | None = None   # (N, n, n) linearisation, when the model is nonlinear
     B: np.ndarray | None = None
+    goal_probability: float | None = None   # P(final position in the goal region)
 
     @property
     def max_collision_probability(self) -> float:
@@ -115,6 +116,7 @@ class PlanResult:
                 "max_collision_probability": p.max_collision_probability,
                 "cost": p.cost,
                 "final_cov": p.P[-1].tolist(),
+                "goal_probability": p.goal_probability,
                 "enters_information_region": bool(np.any(p.noise_std < p.noise_std.max()))
                 if len(p.noise_std) else False,
             }
@@ -158,6 +160,9 @@ def build_path(pl, sol) -> PlanPath:
         starts.append(starts[-1] + data.T)
     cat = np.concatenate
     n, m = model.n, model.m
+    gc = pl.goal_constraint
+    goal_prob = (gc.probability_inside(pl.problem.goal.state, P)
+                 if gc.region is not None else None)
     ny = model.C.shape[0]
     return PlanPath(
         vertex_ids=list(sol.vertex_ids),
@@ -168,4 +173,5 @@ def build_path(pl, sol) -> PlanPath:
         noise_std=cat(stds), dts=cat(dts) if dts else np.zeros(0),
         P=cat(Ps), Pt=cat(Pts), probs=cat(probs), edge_starts=starts, cost=float(cost),
         A=cat(As) if nonlinear and As else None, B=cat(Bs) if nonlinear and Bs else None,
+        goal_probability=goal_prob,
     )

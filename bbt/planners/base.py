@@ -125,6 +125,7 @@ class BeliefPlanner:
         self.env = problem.environment
         self.steering = steering if steering is not None else problem.make_steering()
         self.chance = problem.make_chance()
+        self.goal_constraint = problem.make_goal_constraint()
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
                                self.model.position, seed=self.seed)
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
@@ -220,6 +221,11 @@ class BeliefPlanner:
     def _consider_solution(self, node: BeliefNode) -> None:
         if self.best is not None and node.cost >= self.best.cost:
             return
+        if self.goal_constraint.active:
+            ok, _ = self.goal_constraint.check(self.problem.goal.state, node.P)
+            if not ok:
+                self.stats.rejected["goal_constraint"] += 1
+                return
         path = self.tree.path_to(node.id)
         sol = Solution(cost=node.cost, node_id=node.id, edge_ids=[p.edge for p in path[1:]],
                        vertex_ids=[p.vertex for p in path], time_s=self.elapsed(),

@@ -1,0 +1,106 @@
+r"""Goal constraints on the final belief: arrive inside a region with a required probability,
+and/or under a terminal covariance bound.
+
+The mean still ends at the goal state.  A goal belief node counts as a solution only when
+
+* ``region`` and ``probability`` are given: :math:`P(p_N \in \text{region}) \ge` ``probability``
+  for the position marginal ``p_N ~ N(x_goal[pos], P_N[pos, pos])``, evaluated with the same
+  method as the chance constraints: ``monte_carlo`` (fraction of the fixed common random
+  draws that land inside the region) or ``gaussian_bound`` (for a convex region
+  ``{a_j p <= b_j}``, the lower bound ``1 - sum_j Phi((a_j mu - b_j) / sigma_j)``, by Boole's
+  inequality, so a goal accepted by it is accepted with at least the required probability);
+* ``max_cov`` is given: ``P_N <= max_cov`` in the Loewner order.
+
+Both conditions only restrict which goal nodes are solutions; they never change how beliefs
+are propagated or compared, so cost-to-go heuristics stay admissible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.special import ndtr
+
+__all__ = ["GoalConstraint"]
+
+
+def _halfplanes(poly) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals ``a`` and offsets ``b`` of a convex polygon, ``{p: a p <= b}``."""
+    ring = shapely.geometry.polygon.orient(poly, sign=1.0).exterior.coords
+    pts = np.asarray(ring)[:-1]
+    nxt = np.roll(pts, -1, axis=0)
+    edge = nxt - pts
+    keep = np.linalg.norm(edge, axis=1) > 0
+    pts, edge = pts[keep], edge[keep]
+    a = np.stack([edge[:, 1], -edge[:, 0]], axis=1)   # outward for a counter-clockwise ring
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.einsum("ij,ij->i", a, pts)
+    return a, b
+
+
+@dataclass(frozen=True, eq=False)
+class GoalConstraint:
+    """Conditions a goal belief must meet (see module docstring)."""
+
+    region: object | None = None          # shapely Polygon
+    probability: float | None = None
+    max_cov: np.ndarray | None = None
+    method: str = "monte_carlo"
+    samples: int = 1000
+    seed: int = 0
+    position: tuple[int, int] = (0, 1)
+
+    def __post_init__(self) -> None:
+        if (self.region is None) != (self.probability is None):
+            raise ValueError("goal.region and goal.probability go together")
+        if self.probability is not None and not 0.0 < self.probability < 1.0:
+            raise ValueError(f"goal.probability must lie strictly between 0 and 1, "
+                             f"got {self.probability}")
+        if self.region is not None and self.method == "gaussian_bound":
+            if not self.region.equals(self.region.convex_hull):
+                raise ValueError("goal.region must be convex with chance.method = "
+                                 "'gaussian_bound'")
+        z = np.random.default_rng(self.seed + 7919).standard_normal((self.samples, 2))
+        object.__setattr__(self, "_z", z)
+        if self.region is not None:
+            object.__setattr__(self, "_hp", _halfplanes(self.region.convex_hull))
+            shapely.prepare(self.region)
+
+    @property
+    def active(self) -> bool:
+        return self.region is not None or self.max_cov is not None
+
+    def probability_inside(self, mean: np.ndarray, P: np.ndarray) -> float:
+        """P(position in region) for the final belief (estimate or lower bound)."""
+        pos = list(self.position)
+        mu = np.asarray(mean, float)[pos]
+        S = np.asarray(P, float)[np.ix_(pos, pos)]
+        if self.method == "gaussian_bound":
+            a, b = self._hp
+            sig = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", a, S, a), 0.0))
+            t = a @ mu - b
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out = np.where(sig > 0, ndtr(t / np.where(sig > 0, sig, 1.0)),
+                               (t > 0).astype(float))
+            return float(max(0.0, 1.0 - out.sum()))
+        w, V = np.linalg.eigh(0.5 * (S + S.T))
+        L = V * np.sqrt(np.clip(w, 0, None))
+        pts = mu + self._z @ L.T
+        return float(np.mean(shapely.contains_xy(self.region, pts[:, 0], pts[:, 1])
+                             | shapely.intersects_xy(self.region.boundary, pts[:, 0],
+                                                     pts[:, 1])))
+
+    def check(self, mean: np.ndarray, P: np.ndarray) -> tuple[bool, float | None]:
+        """(meets all goal conditions, probability inside the region or None)."""
+        prob = None
+        ok = True
+        if self.region is not None:
+            prob = self.probability_inside(mean, P)
+            ok = prob >= self.probability
+        if ok and self.max_cov is not None:
+            D = self.max_cov - np.asarray(P, float)
+            scale = max(float(np.abs(np.diag(self.max_cov)).max()), 1e-300)
+            ok = bool(np.linalg.eigvalsh(0.5 * (D + D.T))[0] >= -1e-10 * scale)
+        return ok, prob
