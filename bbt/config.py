@@ -134,6 +134,9 @@ class StartCfg(_Strict):
 
 class GoalCfg(_Strict):
     state: Vector
+    region: Shape | None = None
+    probability: Number | None = None
+    max_cov: Vector | Matrix | None = None
 
 
 class ChanceCfg(_Strict):
@@ -295,7 +298,12 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:
         raise ProblemError("planner.metric_weights", f"expected {n} weights")
     problem = Problem(
         name=cfg.name, model=model, environment=env, x0=np.asarray(cfg.start.state, float),
-        P0=P0, Pt0=Pt0, goal=Goal(state=np.asarray(cfg.goal.state, float)),
+        P0=P0, Pt0=Pt0, goal=Goal(
+            state=np.asarray(cfg.goal.state, float),
+            region=cfg.goal.region.geometry("goal.region") if cfg.goal.region else None,
+            probability=cfg.goal.probability,
+            max_cov=(_matrix("goal.max_cov", cfg.goal.max_cov, n)
+                     if cfg.goal.max_cov is not None else None)),
         delta=cfg.chance.delta, sample_low=np.asarray(cfg.sampling.low, float),
         sample_high=np.asarray(cfg.sampling.high, float), Q=Q, R=R,
         chance_method=cfg.chance.method, chance_samples=cfg.chance.samples,

@@ -59,3 +59,75 @@ def test_bad_goal_constraints():
     L = Polygon([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)])
     with pytest.raises(ValueError, match="convex"):
         GoalConstraint(region=L, probability=0.5, method="gaussian_bound")
+
+
+# --- end to end on the wall map ------------------------------------------------------------
+from pathlib import Path  # noqa: E402
+
+from bbt.api import plan  # noqa: E402
+from bbt.config import ConfigError, load_problem  # noqa: E402
+from bbt.simulate import simulate_plan  # noqa: E402
+
+WALL = Path(__file__).resolve().parents[1] / "experiments" / "single_integrator_wall.toml"
+
+
+@pytest.mark.parametrize("planner", ["bbt", "rrbt"])
+def test_goal_region_forces_detour_to_sensing_strip(planner):
+    problem, pc = load_problem(WALL)
+    r = plan(problem, pc, planner=planner, seed=0)
+    assert r, r.note
+    assert r.path.noise_std.min() == pytest.approx(0.5), "the plan must visit the strip"
+    assert r.path.goal_probability >= 0.9
+    d = r.to_dict()["path"]
+    assert d["goal_probability"] == r.path.goal_probability
+    assert np.array(d["final_cov"]).shape == (2, 2)
+    # closed loop: the robot ends inside the goal box with the required probability
+    runs = 1000
+    sim = simulate_plan(r.path, problem, runs=runs, seed=3)
+    end = sim.states[:, -1, :2]
+    inside = np.mean((end[:, 0] >= 75) & (end[:, 0] <= 85) & (end[:, 1] >= 45)
+                     & (end[:, 1] <= 55))
+    assert inside >= 0.9 - 4 * np.sqrt(0.09 / runs)
+    delta = problem.delta
+    assert sim.collision_rate_max_step <= delta + 4 * np.sqrt(delta * (1 - delta) / runs)
+
+
+def test_without_goal_region_the_plan_goes_straight():
+    problem, pc = load_problem(WALL)
+    import tomllib
+
+    from bbt.config import problem_from_dict
+
+    doc = tomllib.loads(WALL.read_text())
+    del doc["goal"]["region"], doc["goal"]["probability"]
+    free, pc = problem_from_dict(doc)
+    r = plan(free, pc, seed=0)
+    assert r and r.path.noise_std.min() > 0.5           # no detour needed
+    assert r.path.goal_probability is None
+    with_goal = plan(problem, pc, seed=0)
+    assert with_goal.best_cost > r.best_cost             # the detour costs more
+
+
+def test_max_cov_goal(tmp_path):
+    text = WALL.read_text().replace("probability = 0.9",
+                                    "probability = 0.9\nmax_cov = [4.0, 4.0]")
+    f = tmp_path / "w.toml"
+    f.write_text(text)
+    problem, pc = load_problem(f)
+    r = plan(problem, pc, seed=0)
+    assert r
+    assert np.linalg.eigvalsh(np.diag([4.0, 4.0]) - r.path.P[-1]).min() >= -1e-9
+
+
+@pytest.mark.parametrize("patch,field", [
+    (("region = { box = [75.0, 45.0, 85.0, 55.0] }", "region = { box = [0.0, 0.0, 5.0, 5.0] }"),
+     "goal.region"),
+    (("probability = 0.9", "probability = 1.5"), "goal.probability"),
+    (("probability = 0.9", ""), "goal: region and probability go together"),
+    (("probability = 0.9", "probability = 0.9\nmax_cov = [1.0, -1.0]"), "goal.max_cov"),
+])
+def test_bad_goal_config(tmp_path, patch, field):
+    f = tmp_path / "w.toml"
+    f.write_text(WALL.read_text().replace(*patch))
+    with pytest.raises(ConfigError, match=field):
+        load_problem(f)
