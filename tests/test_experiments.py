@@ -1,0 +1,45 @@
+"""Every experiment file is planned, executed in closed loop, and checked against its claims:
+the per-step collision rate stays within delta (with the sampling tolerance) and the
+predicted covariances match the empirical ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bbt.api import plan
+from bbt.config import load_problem
+from bbt.simulate import simulate_plan
+
+EXPERIMENTS = sorted((Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
+RUNS = 800
+
+
+def test_there_are_experiments():
+    names = {p.stem for p in EXPERIMENTS}
+    assert {"double_integrator_env1", "dubins", "single_integrator_wall"} <= names
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=[p.stem for p in EXPERIMENTS])
+def test_experiment_plans_and_validates(path):
+    problem, pc = load_problem(path)
+    result = plan(problem, pc, seed=0, time_limit=60)
+    assert result, f"{path.name}: {result.status.value} {result.note}"
+    p = result.path
+    assert p.max_collision_probability < problem.delta
+    delta = problem.delta
+    tol = 4 * np.sqrt(delta * (1 - delta) / RUNS)
+    # realistic execution: the sensor's noise follows the true position
+    sim = simulate_plan(p, problem, runs=RUNS, seed=11)
+    assert sim.collision_rate_max_step <= delta + tol, path.name
+    # the prediction's own assumption (noise at the nominal position): covariances agree
+    sim = simulate_plan(p, problem, runs=RUNS, seed=12, noise_at="nominal")
+    pos = list(problem.model.position)
+    ix = np.ix_(pos, pos)
+    for k in np.linspace(1, len(p.states) - 1, 6).astype(int):
+        pred, emp = p.P[k][ix], sim.empirical_cov[k][ix]
+        # sampling error of a covariance estimate from RUNS runs, entrywise (Wishart)
+        sd = np.sqrt((pred ** 2 + np.outer(np.diag(pred), np.diag(pred))) / RUNS)
+        assert np.all(np.abs(emp - pred) <= 5 * sd + 1e-3 * np.abs(pred).max()), (path.name, k)
