@@ -214,6 +214,10 @@ class CasadiSteering:
     ----------
     name : str
         ``"casadi"``.
+    gains : {"auto", "lqr", "tvlqr"}
+        Feedback policy: steady-state LQR (linear models; the horizon then follows the closed
+        form's optimal rule too, so edges equal ``closed_form``'s) or time-varying LQR along
+        the nominal; ``"auto"`` picks ``"lqr"`` for linear and ``"tvlqr"`` for nonlinear models.
     capabilities : frozenset of str
         ``{"nonlinear", "time_varying_gains", "bounds"}``.
     """
@@ -225,7 +229,7 @@ class CasadiSteering:
                  duration_per_unit: float = 1.25, duration_per_radian: float = 0.5,
                  min_steps: int = 5, max_steps: int = 100, u_min=None, u_max=None,
                  time_weight: float = 0.0, Qf=None, ipopt_options: dict | None = None,
-                 max_iter: int = 200, reach_tol: float = 1e-6) -> None:
+                 max_iter: int = 200, reach_tol: float = 1e-6, gains: str = "auto") -> None:
         self._f, self._linearize = _dynamics(model)
         self.model = model
         n, m = int(model.n), int(model.m)
@@ -255,6 +259,25 @@ class CasadiSteering:
         self._pos = list(model.position)
         self._angles = list(getattr(model, "angle_indices", ()) or ())
         self._cache: dict[int, tuple] = {}
+        # Linear models: the horizon comes from the closed form's optimal rule and the policy
+        # is the steady-state LQR gain, so that the same problem gives the same edges (and
+        # plans) with this backend as with "closed_form"; nonlinear models use the horizon
+        # rule above and time-varying LQR along the nominal.
+        if gains not in ("auto", "lqr", "tvlqr"):
+            raise SteeringError(f"gains must be 'auto', 'lqr' or 'tvlqr', got {gains!r}")
+        linear = bool(getattr(model, "is_linear", False)) and hasattr(model, "A")
+        if gains == "lqr" and not linear:
+            raise SteeringError("gains = 'lqr' needs a linear model")
+        self.gains = ("lqr" if linear else "tvlqr") if gains == "auto" else gains
+        self._closed_form = None
+        if linear:
+            from steering.linear import ClosedFormLinear
+
+            self._closed_form = ClosedFormLinear(model, R=self.R, Q=self.Q,
+                                                 time_weight=self.time_weight,
+                                                 max_steps=self.max_steps)
+        self.capabilities = (self.capabilities | {"time_invariant_gains"}
+                             if self.gains == "lqr" else self.capabilities)
         if self.horizon is not None and m * self.horizon >= n:  # build (validate options) now
             try:
                 self._solver(self.horizon)
@@ -285,6 +308,10 @@ class CasadiSteering:
             return self.horizon
         x_a = np.asarray(x_a, dtype=float)
         x_b = np.asarray(x_b, dtype=float)
+        if self._closed_form is not None:
+            edge = self._closed_form.connect(x_a, x_b)
+            if edge:
+                return int(edge.steps)
         d = float(np.hypot(*(x_b[self._pos] - x_a[self._pos])))
         secs = self.duration_per_unit * d
         if self._angles:
@@ -411,12 +438,17 @@ class CasadiSteering:
         states[-1] = x_b
         try:
             A, B = self._linearize(states[:-1], controls)
-            K = tv_lqr(A, B, self.Q, self.R, self.Qf)
+            if self.gains == "lqr":
+                K = np.broadcast_to(self._closed_form.K, (T, m, n))
+            else:
+                K = tv_lqr(A, B, self.Q, self.R, self.Qf)
         except Exception as exc:
             return ConnectFailure("nlp_failed", f"{status}; linearisation/LQR failed: {exc}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B)) and np.all(np.isfinite(K))):
             return ConnectFailure("nlp_failed", f"{status}; non-finite linearisation or gains")
         energy = float(np.einsum("ki,ij,kj->", controls, self.R, controls))
+        if self.gains == "lqr":
+            A = B = None          # the model's constant matrices apply (LTI propagation)
         return Edge(states=states, controls=controls, gains=K,
                     cost=dt * energy + self.time_weight * T * dt, A=A, B=B, G=None, dts=None,
                     info={"horizon": T, "energy": energy, "status": status,

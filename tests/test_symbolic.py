@@ -379,7 +379,15 @@ def _check_edge(model, backend, edge, x_a, x_b):
     n, m = model.n, model.m
     assert edge.states.shape == (T + 1, n) and edge.controls.shape == (T, m)
     assert edge.gains.shape == (T, m, n)
-    assert edge.A.shape == (T, n, n) and edge.B.shape == (T, n, m) and edge.dts is None
+    assert edge.dts is None
+    if backend.gains == "lqr":  # linear model: constant matrices, steady-state LQR
+        assert edge.A is None and edge.B is None
+        from steering.gains import lqr_gain
+
+        np.testing.assert_allclose(edge.gains[0], lqr_gain(model.A, model.B, backend.Q,
+                                                           backend.R), atol=1e-12)
+    else:
+        assert edge.A.shape == (T, n, n) and edge.B.shape == (T, n, m)
     np.testing.assert_array_equal(edge.states[0], x_a)
     # reaches x_b (angles modulo 2 pi)
     assert np.abs(model.state_error(edge.states[-1], x_b)).max() <= 1e-6
@@ -390,6 +398,9 @@ def _check_edge(model, backend, edge, x_a, x_b):
     R = backend.R
     cost = model.dt * sum(float(u @ R @ u) for u in edge.controls)
     assert edge.cost == pytest.approx(cost, rel=1e-12, abs=1e-14)
+    if backend.gains == "lqr":
+        assert edge.info["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        return
     # linearisation along the nominal, gains from the TV-LQR recursion
     A, B = model.linearize(edge.states[:-1], edge.controls)
     np.testing.assert_allclose(edge.A, A, atol=1e-12)
@@ -460,7 +471,10 @@ def test_casadi_matches_closed_form_on_double_integrator(T):
             assert edge.info["energy"] == pytest.approx(ref.info["energy"], rel=1e-7)
         lin = casadi_lin.connect(x_a, x_b)
         np.testing.assert_allclose(lin.controls, edge.controls, atol=1e-6)
-        np.testing.assert_allclose(lin.A, np.broadcast_to(sym.A, lin.A.shape), atol=1e-15)
+        assert lin.A is None and casadi_lin.gains == "lqr"     # LTI propagation
+        tv = steering.get_backend("casadi", model=sym, horizon=T, gains="tvlqr")
+        e_tv = tv.connect(x_a, x_b)
+        np.testing.assert_allclose(e_tv.A, np.broadcast_to(sym.A, e_tv.A.shape), atol=1e-15)
 
 
 def test_casadi_infeasible_and_bad_inputs_fail_softly():
