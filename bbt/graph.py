@@ -90,7 +90,8 @@ class Graph:
         self.gamma = float(gamma)
         self.max_radius = float(max_radius)
         self.max_neighbors = int(max_neighbors)
-        self.nn = NearestNeighbors(model.n, metric_weights)
+        self.nn = NearestNeighbors(model.n, metric_weights,
+                                   angles=getattr(model, "angle_indices", ()) or ())
         self.states: list[np.ndarray] = []
         self.out: list[list[int]] = []
         self.edges: list[GraphEdge] = []

@@ -129,3 +129,16 @@ def test_empty_structure_and_bad_weights():
     nn.add(np.array([1.0, 2.0, 3.0]))
     assert nn.nearest(np.zeros(3)) == (0, pytest.approx(np.sqrt(14.0)))
     assert nn.within(np.zeros(3), 1.0).tolist() == []
+
+
+def test_angles_wrap_on_the_circle():
+    nn = NearestNeighbors(3, np.array([1.0, 1.0, 0.5]), rebuild_every=4, angles=(2,))
+    pts = [np.array([0.0, 0.0, 3.1]), np.array([0.0, 0.0, 0.0]), np.array([5.0, 5.0, -3.1])]
+    for _ in range(3):          # enough inserts to put some of them in the KD-tree
+        for p in pts:
+            nn.add(p)
+    i, d = nn.nearest(np.array([0.0, 0.0, -3.1]))
+    assert i % 3 == 0                               # 3.1 is next to -3.1, not 0.0
+    assert d == pytest.approx(0.5 * 2 * np.sin((2 * np.pi - 6.2) / 2), rel=1e-9)  # chord
+    with pytest.raises(ValueError):
+        NearestNeighbors(3, angles=(3,))

@@ -63,6 +63,7 @@ class DubinsModel:
     m = 1
     ny = 3
     heading_index = 2
+    angle_indices = (2,)
 
     def __post_init__(self) -> None:
         for attr in ("dt", "turning_radius"):
