@@ -1,5 +1,21 @@
-"""Motion and sensing models."""
+"""Motion and sensing models.
+
+``SymbolicModel`` (CasADi) is imported lazily: ``from bbt.models import SymbolicModel``.
+"""
 
 from bbt.models.linear import LinearModel, double_integrator, single_integrator
 
-__all__ = ["LinearModel", "double_integrator", "single_integrator"]
+__all__ = ["LinearModel", "double_integrator", "single_integrator", "DubinsModel",
+           "SymbolicModel", "ModelError"]
+
+
+def __getattr__(name):
+    if name == "DubinsModel":
+        from bbt.models.dubins import DubinsModel
+
+        return DubinsModel
+    if name in ("SymbolicModel", "ModelError"):
+        from bbt.models import symbolic
+
+        return getattr(symbolic, name)
+    raise AttributeError(f"module 'bbt.models' has no attribute {name!r}")
