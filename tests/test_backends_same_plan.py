@@ -38,3 +38,21 @@ def test_cli_set_backend(tmp_path):
     out = tmp_path / "r.json"
     assert main(["plan", str(ENV1), "--set", "steering.backend=cvxpy", "--quiet",
                  "--json", str(out)]) == 0
+
+
+def test_planner_checks_backend_capabilities():
+    """A linear-only backend is refused for a nonlinear model, by capability."""
+    from bbt.planners import BBT
+
+    problem, _ = load_problem(Path(__file__).resolve().parents[1] / "experiments"
+                              / "dubins.toml")
+
+    class LinearOnly:
+        name = "linear-only"
+        capabilities = frozenset({"linear"})
+
+        def connect(self, xa, xb):  # pragma: no cover - never reached
+            raise AssertionError
+
+    with pytest.raises(ValueError, match="supports linear models only"):
+        BBT(problem, steering=LinearOnly())

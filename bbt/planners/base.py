@@ -124,6 +124,10 @@ class BeliefPlanner:
         self.model = problem.model
         self.env = problem.environment
         self.steering = steering if steering is not None else problem.make_steering()
+        caps = getattr(self.steering, "capabilities", frozenset())
+        if "linear" in caps and not getattr(self.model, "is_linear", False):
+            raise ValueError(f"steering backend {getattr(self.steering, 'name', '?')!r} "
+                             f"supports linear models only; {self.model.name!r} is not linear")
         self.chance = problem.make_chance()
         self.goal_constraint = problem.make_goal_constraint()
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
