@@ -106,6 +106,7 @@ class NoiseCfg(_Strict):
 
 class SensingCfg(_Strict):
     noise_std: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    margin_sigma: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1.0
     regions: list[Region] = []
 
 
@@ -159,7 +160,7 @@ class ControllerCfg(_Strict):
 class PlannerConfig(_Strict):
     """The ``[planner]`` table: planner choice, budgets and tunables."""
 
-    name: Literal["bbt", "rrbt"] = "bbt"
+    name: Literal["bbt", "rrbt", "informed"] = "bbt"
     batch_size: Annotated[int, Field(ge=1)] = 20
     rounds_per_batch: Annotated[int, Field(ge=1)] = 4
     gamma: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 10.0
@@ -173,6 +174,7 @@ class PlannerConfig(_Strict):
     max_samples: Annotated[int, Field(ge=0)] | None = 1000
     time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     stop: Literal["first", "time", "exhaust"] = "first"
+    informed_sampling: bool = True    # planner "informed" only (bbt.planners.informed)
 
 
 class ProblemCfg(_Strict):
@@ -306,7 +308,8 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:
                      if cfg.goal.max_cov is not None else None)),
         delta=cfg.chance.delta, sample_low=np.asarray(cfg.sampling.low, float),
         sample_high=np.asarray(cfg.sampling.high, float), Q=Q, R=R,
-        chance_method=cfg.chance.method, chance_samples=cfg.chance.samples,
+        sensing_margin=cfg.sensing.margin_sigma, chance_method=cfg.chance.method,
+        chance_samples=cfg.chance.samples,
         chance_seed=cfg.chance.seed, steering_backend=cfg.steering.backend,
         steering_options=opts, planner_options=pc.model_dump(), source=source,
     )

@@ -435,6 +435,26 @@ class Environment:
         std[np.isinf(std)] = self.default_noise_std
         return std.reshape(shape)
 
+    def sensing_depth(self, points: np.ndarray) -> np.ndarray:
+        """Distance from each point to the boundary of the region that sets its sensing noise
+        (the smallest-noise region containing it); 0 for points outside every region.
+
+        Used by the conservative sensing model of the belief propagation: the precise
+        sensing of a region is only assumed where the robot is inside it with high
+        probability (see :mod:`bbt.propagation`).
+        """
+        p, shape = self._as_points(points)
+        std = np.full(p.shape[0], np.inf)
+        depth = np.zeros(p.shape[0])
+        for geom, s in self.regions:
+            inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
+            better = inside & (s < std)
+            if better.any():
+                std[better] = s
+                depth[better] = shapely.distance(geom.exterior,
+                                                 shapely.points(p[better]))
+        return depth.reshape(shape)
+
     def sample_free(self, n: int, rng: np.random.Generator, max_rounds: int = 1000) -> np.ndarray:
         """``n`` points drawn uniformly from the free space (rejection sampling).
 

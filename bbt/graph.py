@@ -133,6 +133,8 @@ class Graph:
             T=edge.steps, pos=pos, clearance=self.env.clearance(pos), noise_var=std * std,
             cost=float(edge.cost), K=gains[0] if ti else gains,
             A=edge.A, B=edge.B, G=edge.G, time_invariant=ti,
+            depth=self.env.sensing_depth(pos),
+            out_var=float(self.env.default_noise_std) ** 2,
         )
         return edge, data
 

@@ -78,6 +78,7 @@ class Problem:
     sample_high: np.ndarray
     Q: np.ndarray
     R: np.ndarray
+    sensing_margin: float = 1.0
     chance_method: str = "monte_carlo"
     chance_samples: int = 1000
     chance_seed: int = 0
@@ -147,6 +148,9 @@ class Problem:
                 raise ProblemError(nm, f"position {p.tolist()} is outside the environment bounds")
             if env.in_collision(p[None, :])[0]:
                 raise ProblemError(nm, f"position {p.tolist()} is inside an obstacle")
+        if not (np.isfinite(self.sensing_margin) and self.sensing_margin >= 0):
+            raise ProblemError("sensing.margin_sigma",
+                               f"must be a finite number >= 0, got {self.sensing_margin}")
         if self.chance_samples < 1:
             raise ProblemError("chance.samples", "must be at least 1")
         object.__setattr__(self, "x0", x0)

@@ -13,8 +13,15 @@ the feedback ``u_k = u_bar_k + K_k x_hat_k`` give, for ``k = 1..T``:
                + L_k C_k \tilde P_{k^-} \\
     P_k &= \hat P_k + \tilde P_k
 
-with ``P^_0 = P_0 - P~_0`` at the edge's start.  ``D_k = sigma(x_bar_k) I`` where ``sigma`` is
-the sensing noise of the environment at the nominal state (information-rich regions).
+with ``P^_0 = P_0 - P~_0`` at the edge's start.  ``D_k = sigma_k I``: the paper takes
+``sigma_k`` as the sensing noise of the environment at the nominal state.  That is
+optimistic where the robot's spread straddles the edge of an information region (the runs
+that are actually outside it do not get the precise measurement).  With ``margin_sigma = c
+> 0`` (default 1, ``[sensing] margin_sigma``) the region's precise noise is assumed only
+when the nominal lies at least ``c sqrt(lambda_max(P_k[pos, pos]))`` inside the region, and
+the outside noise otherwise; ``P_k = (A+BK) P^_{k-1} (A+BK)' + P~_{k^-}`` does not depend on
+the measurement at step ``k``, so the choice is made before the update.  ``c = 0`` is the
+paper's model.
 
 Edge cost of a belief: ``E[sum_k u_k' R u_k]`` under the policy.  Since ``E[x_hat_k] = 0``,
 
@@ -63,6 +70,8 @@ class EdgeData:
     B: np.ndarray | None = None
     G: np.ndarray | None = None
     time_invariant: bool = True
+    depth: np.ndarray | None = None      # (T+1,) depth of the nominal inside its region
+    out_var: float | None = None         # sensing variance outside every region
 
 
 @dataclass
@@ -89,12 +98,16 @@ class PathBeliefs:
     L: np.ndarray       # (T, n, ny) Kalman gains of steps 1..T
     probs: np.ndarray   # (T+1,) collision probability at each step (probs[0] = 0, not checked)
     cost: float         # cost added along the edge
+    noise_var: np.ndarray | None = None   # (T+1,) sensing variance the prediction assumed
 
 
 class Propagator:
     """Batched belief propagation for one problem (model, controller R, chance constraint)."""
 
-    def __init__(self, model, R: np.ndarray, chance) -> None:
+    def __init__(self, model, R: np.ndarray, chance, margin_sigma: float = 0.0) -> None:
+        if not (margin_sigma >= 0 and np.isfinite(margin_sigma)):
+            raise ValueError(f"margin_sigma must be a finite number >= 0, got {margin_sigma}")
+        self.margin_sigma = float(margin_sigma)
         self.model = model
         self.R = np.asarray(R, dtype=float)
         self.dtR = model.dt * self.R        # the feedback-cost weight, see module docstring
@@ -130,6 +143,22 @@ def _sym(X: np.ndarray) -> np.ndarray:
     return 0.5 * (X + np.swapaxes(X, -1, -2))
 
 
+def _lam_max2(S: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue of stacked symmetric 2x2 matrices, in closed form."""
+    a, b, c = S[..., 0, 0], 0.5 * (S[..., 0, 1] + S[..., 1, 0]), S[..., 1, 1]
+    return 0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b)
+
+
+def sensing_variance(prop, edge: EdgeData, k: int, P_prior: np.ndarray) -> float:
+    """Sensing variance assumed at step ``k`` of ``edge`` given the state covariance."""
+    if prop.margin_sigma > 0 and edge.depth is not None:
+        ix = np.ix_(prop.pos, prop.pos)
+        lam = float(_lam_max2(P_prior[ix]))
+        if edge.depth[k] < prop.margin_sigma * np.sqrt(max(lam, 0.0)):
+            return float(edge.out_var)
+    return float(edge.noise_var[k])
+
+
 def propagate_batch(
     prop: Propagator, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]
 ) -> BatchResult:
@@ -157,10 +186,16 @@ def propagate_batch(
     noise_var = np.zeros((N, Tmax + 1))
     pos = np.zeros((N, Tmax + 1, 2))
     clear = np.full((N, Tmax + 1), np.inf)
+    margin = prop.margin_sigma > 0 and all(e.depth is not None for e in sorted_edges)
+    if margin:
+        depth = np.full((N, Tmax + 1), np.inf)
+        out_var = np.array([e.out_var for e in sorted_edges], dtype=float)[:, None, None]
     for j, e in enumerate(sorted_edges):
         noise_var[j, : e.T + 1] = e.noise_var
         pos[j, : e.T + 1] = e.pos
         clear[j, : e.T + 1] = e.clearance
+        if margin:
+            depth[j, : e.T + 1] = e.depth
     # The constant-gain fast path needs one gain for the whole batch.
     K0 = sorted_edges[0].K
     tv = not all(e.time_invariant and (e.K is K0 or np.array_equal(e.K, K0))
@@ -214,7 +249,17 @@ def propagate_batch(
         else:
             fb_cost[:a] += Ph_a.reshape(a, -1) @ KRK_flat
             Pm = (Pt_a.reshape(a, -1) @ KA_T + GG_flat).reshape(a, n, n)
+        if tv:
+            AclPhAcl = Aclk @ Ph_a @ np.swapaxes(Aclk, -1, -2)
+        else:
+            AclPhAcl = (Ph_a.reshape(a, -1) @ KAcl_T).reshape(a, n, n)
         var = noise_var[:a, k + 1, None, None]
+        if margin:
+            # P_{k+1} = Acl P^ Acl' + Pm is known before the update: trust the region only
+            # where the nominal is margin_sigma standard deviations inside it.
+            lam = _lam_max2((AclPhAcl + Pm)[(slice(None), *ix)])
+            trust = depth[:a, k + 1] >= prop.margin_sigma * np.sqrt(lam)
+            var = np.where(trust[:, None, None], var, out_var[:a])
         if c_is_identity:
             # S = Pm + v I,  P~+ = (I - L) Pm = v S^-1 Pm,  L C Pm = Pm - P~+
             Pt_new = _sym(var * np.linalg.solve(Pm + var * eye_ny, Pm))
@@ -226,10 +271,7 @@ def propagate_batch(
             LCPm = np.swapaxes(LT, -1, -2) @ CPm       # L C Pm
             Pt_new = _sym(Pm - LCPm)
         Pt[:a] = Pt_new
-        if tv:
-            Ph[:a] = _sym(Aclk @ Ph_a @ np.swapaxes(Aclk, -1, -2) + LCPm)
-        else:
-            Ph[:a] = _sym((Ph_a.reshape(a, -1) @ KAcl_T).reshape(a, n, n) + LCPm)
+        Ph[:a] = _sym(AclPhAcl + LCPm)
         pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
     P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
@@ -271,6 +313,8 @@ def propagate_reference(
     Pt = np.zeros((T + 1, n, n))
     Ph = np.zeros((T + 1, n, n))
     L = np.zeros((T, n, ny))
+    used_var = np.zeros(T + 1)
+    used_var[0] = edge.noise_var[0]
     Pt[0] = Pt0
     Ph[0] = P0 - Pt0
     P[0] = P0
@@ -282,11 +326,13 @@ def propagate_reference(
         G = model.G if edge.G is None else edge.G[k]
         cost += float(np.trace(K.T @ prop.dtR @ K @ Ph[k]))
         Pm = A @ Pt[k] @ A.T + G @ G.T
-        S = C @ Pm @ C.T + edge.noise_var[k + 1] * np.eye(ny)
+        Acl = A + B @ K
+        var = sensing_variance(prop, edge, k + 1, Acl @ Ph[k] @ Acl.T + Pm)
+        used_var[k + 1] = var
+        S = C @ Pm @ C.T + var * np.eye(ny)
         Lk = Pm @ C.T @ np.linalg.inv(S)
         L[k] = Lk
         Pt[k + 1] = (np.eye(n) - Lk @ C) @ Pm
-        Acl = A + B @ K
         Ph[k + 1] = Acl @ Ph[k] @ Acl.T + Lk @ C @ Pm
         P[k + 1] = Ph[k + 1] + Pt[k + 1]
     ix = np.ix_(prop.pos, prop.pos)
@@ -295,4 +341,4 @@ def propagate_reference(
         probs[1:] = prop.chance.probabilities(
             edge.pos[1:], np.array([Pk[ix] for Pk in P[1:]]), edge.clearance[1:]
         )
-    return PathBeliefs(P=P, Pt=Pt, Phat=Ph, L=L, probs=probs, cost=cost)
+    return PathBeliefs(P=P, Pt=Pt, Phat=Ph, L=L, probs=probs, cost=cost, noise_var=used_var)

@@ -134,8 +134,7 @@ def build_path(pl, sol) -> PlanPath:
     Ps.append(P[None])
     Pts.append(Pt[None])
     probs.append(np.array([pl.start_prob]))
-    stds.append(np.sqrt(g.edges[sol.edge_ids[0]].data.noise_var[:1]) if sol.edge_ids
-                else pl.env.sensing_std(pl.problem.x0[list(model.position)][None]))
+    stds.append(pl.env.sensing_std(pl.problem.x0[list(model.position)][None]))
     starts = [0]
     cost = 0.0
     nonlinear = not getattr(model, "is_linear", True)
@@ -148,7 +147,7 @@ def build_path(pl, sol) -> PlanPath:
         controls.append(e.controls)
         gains.append(np.broadcast_to(e.gains, (data.T, model.m, model.n)))
         kal.append(pb.L)
-        stds.append(np.sqrt(data.noise_var[1:]))
+        stds.append(np.sqrt(pb.noise_var[1:]))
         dts.append(np.full(data.T, model.dt) if e.dts is None else np.asarray(e.dts))
         Ps.append(pb.P[1:])
         Pts.append(pb.Pt[1:])

@@ -6,8 +6,8 @@ Each run draws a true initial state ``x_0 ~ N(x0, P0)`` (split into the estimate
 * applies ``u_k = u_bar_k + K_k x_hat_k``,
 * moves the true state with the model's dynamics and process noise ``G w``,
 * measures ``y = C x + D v`` with ``D = sigma(p) I``, ``sigma`` the environment's sensing
-  noise at the *true* position ``p`` (``noise_at="nominal"`` uses the nominal position, which
-  is what the planner predicted with),
+  noise at the *true* position ``p`` (``noise_at="nominal"`` uses the noise the planner's
+  prediction assumed at each step, ``path.noise_std``),
 * runs a Kalman filter on the error ``x - x_bar`` with its own covariance recursion (so the
   gain reacts to the noise actually met),
 
@@ -122,8 +122,10 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
         # Kalman filter on the error e = x - x_bar.
         xhat_m = xhat @ A.T + (u - path.controls[k]) @ B.T
         Pm = A @ Pf @ A.T + GG
-        p_sense = x[:, pos] if noise_at == "true" else np.broadcast_to(xs[k + 1, pos], (runs, 2))
-        sig = env.sensing_std(np.ascontiguousarray(p_sense))
+        if noise_at == "true":
+            sig = env.sensing_std(np.ascontiguousarray(x[:, pos]))
+        else:  # exactly what the prediction assumed at this step
+            sig = np.full(runs, float(path.noise_std[k + 1]))
         v = rng.standard_normal((runs, ny)) * sig[:, None]
         e_true = _wrap_errors(model, x - xs[k + 1])
         y_err = e_true @ C.T + v
