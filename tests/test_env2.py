@@ -86,6 +86,16 @@ def test_straight_route_through_either_gap_violates_chance_constraint(paper_sens
     assert _chain(pl, problem, [(gx, 0.7), (gx, 3.0), (gx, 5.1)]) == [OK, OK, OK]
 
 
+def test_no_localisation_no_gap_even_after_waiting(solved, env2):
+    """Without an information region the spread only decays to its steady state (~0.23),
+    still too large for a gap: wandering below the wall for ~60 s does not help."""
+    problem, _ = env2
+    pl = solved.planner_obj
+    loops = [(4.0, 2.5), (6.0, 2.5)] * 20
+    reasons = _chain(pl, problem, [*loops, (2.0, 3.0), (2.0, 5.1)])
+    assert reasons == [OK] * (len(loops) + 1) + [CHANCE]
+
+
 def test_env2_plan_localises_before_the_gap(solved, env2):
     problem, _ = env2
     assert solved, solved.note
