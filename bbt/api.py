@@ -12,7 +12,7 @@ def settings_from_config(pc) -> PlannerSettings:
         batch_size=pc.batch_size, rounds_per_batch=pc.rounds_per_batch, gamma=pc.gamma,
         max_radius=pc.max_radius, max_neighbors=pc.max_neighbors, epsilon=pc.epsilon,
         chunk=pc.chunk, reexpand=pc.reexpand, order=pc.order,
-        metric_weights=pc.metric_weights,
+        metric_weights=pc.metric_weights, informed_sampling=pc.informed_sampling,
     )
 
 

@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
 
     pp = sub.add_parser("plan", help="plan a problem file")
     pp.add_argument("config", help="problem file (TOML)")
-    pp.add_argument("--planner", choices=["bbt", "rrbt"], default=None,
+    pp.add_argument("--planner", choices=["bbt", "rrbt", "informed"], default=None,
                     help="planner (default: the file's planner.name, else bbt)")
     pp.add_argument("--seed", type=_nonneg_int, default=0, help="sampling seed (default 0)")
     pp.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
@@ -111,10 +111,38 @@ def _parser() -> argparse.ArgumentParser:
     ps.add_argument("--json", type=Path, default=None, metavar="FILE")
     ps.add_argument("--plot", type=Path, default=None, metavar="FILE")
 
-    pb = sub.add_parser("bench", help="performance benchmarks (figures, not tests)")
-    pb.add_argument("what", choices=["propagation"], help="what to measure")
-    pb.add_argument("--pairs", type=_nonneg_int, default=1000)
-    pb.add_argument("--steps", type=_nonneg_int, default=50)
+    pb = sub.add_parser("bench", help="performance benchmarks (figures, not tests)",
+                        description="propagation: batched covariance recursion vs the "
+                        "per-pair loop; chance: both chance evaluators on a real env1 run's "
+                        "steps; planners: every planner on every experiment (first solution, "
+                        "cost at time budgets, time shares); scaling: time per BBT batch as "
+                        "the graph grows, and KD-tree vs brute-force nearest neighbours.")
+    pb.add_argument("what", choices=["propagation", "chance", "planners", "scaling"],
+                    help="what to measure")
+    pb.add_argument("--pairs", type=_nonneg_int, default=1000,
+                    help="propagation, chance: (node, edge) pairs per call (default 1000)")
+    pb.add_argument("--steps", type=_nonneg_int, default=50,
+                    help="propagation: steps per pair (default 50)")
+    pb.add_argument("--seeds", type=_nonneg_int, default=5, metavar="N",
+                    help="planners: seeds 0..N-1 per (config, planner) (default 5)")
+    pb.add_argument("--configs", type=Path, nargs="+", default=None, metavar="TOML",
+                    help="planners: problem files (default: every experiments/*.toml that "
+                    "loads)")
+    pb.add_argument("--budgets", default="1,3,10", metavar="LIST",
+                    help="planners: comma-separated time budgets in seconds (default 1,3,10)")
+    pb.add_argument("--include-slow", action="store_true",
+                    help="planners: also run the casadi-steered configs (skipped by default)")
+    pb.add_argument("--samples", type=_nonneg_int, default=None, metavar="N",
+                    help="planners, chance: sample budget per planning run (default: the "
+                    "file's)")
+    pb.add_argument("--max-time", type=_positive_float, default=120.0, metavar="S",
+                    help="planners: hard cap per run when no solution is found (default 120)")
+    pb.add_argument("--vertices", type=_nonneg_int, default=5000, metavar="N",
+                    help="scaling: grow the graph to N vertices (default 5000)")
+    pb.add_argument("--seed", type=_nonneg_int, default=0,
+                    help="chance, scaling: planning seed (default 0)")
+    pb.add_argument("--plot", type=Path, default=None, metavar="FILE",
+                    help="scaling: write the figure")
     pb.add_argument("--json", type=Path, default=None, metavar="FILE")
 
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
@@ -251,17 +279,46 @@ def _run_simulate(args) -> int:
 
 
 def _run_bench(args) -> int:
-    from bbt.bench import bench_propagation
+    import bbt.bench as bench
 
-    if args.pairs < 1 or args.steps < 1:
-        raise BadInput("--pairs and --steps must be at least 1")
-    r = bench_propagation(pairs=args.pairs, steps=args.steps)
-    print(f"covariance propagation, 4x4 double integrator, {r['pairs']} pairs x "
-          f"{r['steps_per_pair']} steps (OPENBLAS_NUM_THREADS="
-          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})")
-    print(f"  batched engine   {r['batched_steps_per_s']:12,.0f} steps/s")
-    print(f"  per-pair loop    {r['loop_steps_per_s']:12,.0f} steps/s")
-    print(f"  ratio            {r['speedup']:12.1f}x")
+    if args.what == "chance":
+        if args.pairs < 1:
+            raise BadInput("--pairs must be at least 1")
+        r = bench.bench_chance(pairs=args.pairs, seed=args.seed, run_samples=args.samples)
+        print(bench.format_chance(r))
+    elif args.what == "planners":
+        try:
+            budgets = [_positive_float(b) for b in args.budgets.split(",")]
+        except argparse.ArgumentTypeError as exc:
+            raise BadInput(f"--budgets: {exc}") from None
+        if args.seeds < 1:
+            raise BadInput("--seeds must be at least 1")
+        for c in args.configs or ():
+            if not c.is_file():
+                raise BadInput(f"--configs: {c}: no such file")
+        r = bench.bench_planners(configs=args.configs, seeds=args.seeds, budgets=budgets,
+                                 include_slow=args.include_slow, max_samples=args.samples,
+                                 max_time=args.max_time,
+                                 log=lambda msg: print(msg, file=sys.stderr, flush=True))
+        print(bench.format_planners(r))
+    elif args.what == "scaling":
+        if args.vertices < 3:
+            raise BadInput("--vertices must be at least 3")
+        r = bench.bench_scaling(vertices=args.vertices, seed=args.seed,
+                                log=lambda msg: print(msg, file=sys.stderr, flush=True))
+        print(bench.format_scaling(r))
+        if args.plot is not None:
+            bench.plot_scaling(r, args.plot)
+    else:
+        if args.pairs < 1 or args.steps < 1:
+            raise BadInput("--pairs and --steps must be at least 1")
+        r = bench.bench_propagation(pairs=args.pairs, steps=args.steps)
+        print(f"covariance propagation, 4x4 double integrator, {r['pairs']} pairs x "
+              f"{r['steps_per_pair']} steps (OPENBLAS_NUM_THREADS="
+              f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})")
+        print(f"  batched engine   {r['batched_steps_per_s']:12,.0f} steps/s")
+        print(f"  per-pair loop    {r['loop_steps_per_s']:12,.0f} steps/s")
+        print(f"  ratio            {r['speedup']:12.1f}x")
     if args.json is not None:
         _atomic_write(args.json, json.dumps(r, indent=1))
     return EXIT_SOLVED

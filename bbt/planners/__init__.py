@@ -1,17 +1,19 @@
-"""Planners: BBT (Zheng & Tsiotras) and RRBT (Bry & Roy) on one belief-search engine."""
+"""Planners: BBT (Zheng & Tsiotras), RRBT (Bry & Roy) and informed BBT on one belief-search
+engine."""
 
 from bbt.planners.base import BeliefPlanner, PlannerSettings, Solution, Status, Termination
 from bbt.planners.bbt import BBT
+from bbt.planners.informed import InformedBBT
 from bbt.planners.rrbt import RRBT
 
-PLANNERS = {"bbt": BBT, "rrbt": RRBT}
+PLANNERS = {"bbt": BBT, "rrbt": RRBT, "informed": InformedBBT}
 
-__all__ = ["BBT", "RRBT", "PLANNERS", "BeliefPlanner", "PlannerSettings", "Solution", "Status",
-           "Termination", "get_planner"]
+__all__ = ["BBT", "RRBT", "InformedBBT", "PLANNERS", "BeliefPlanner", "PlannerSettings",
+           "Solution", "Status", "Termination", "get_planner"]
 
 
 def get_planner(name: str):
-    """The planner class registered under ``name`` (``bbt``, ``rrbt``)."""
+    """The planner class registered under ``name`` (``bbt``, ``rrbt``, ``informed``)."""
     try:
         return PLANNERS[name]
     except KeyError:

@@ -73,6 +73,7 @@ class PlannerSettings:
     reexpand: bool = False          # re-propagate re-queued nodes along edges already done
     order: str = "partial"          # "partial" (Bry & Roy) | "cost" (ablation: cost only)
     metric_weights: list | None = None
+    informed_sampling: bool = True  # informed planner: sample where a path could beat c*
 
     def __post_init__(self) -> None:
         for nm, lo in (("batch_size", 1), ("rounds_per_batch", 1), ("max_neighbors", 1),
@@ -136,7 +137,8 @@ class BeliefPlanner:
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)
         self.tree = BeliefTree(epsilon=s.epsilon, order=s.order)
-        self.prop = Propagator(self.model, problem.R, self.chance)
+        self.prop = Propagator(self.model, problem.R, self.chance,
+                               margin_sigma=problem.sensing_margin)
         self.stats = RunStats()
         self.v_start = self.graph.add_vertex(problem.x0)
         self.v_goal = self.graph.add_vertex(problem.goal.state)

@@ -1,0 +1,522 @@
+r"""Informed BBT: Batch Belief Trees with a cost-to-go heuristic and informed sampling.
+
+The extensions the paper names as future work (Zheng & Tsiotras, conclusion): heuristics for
+ordering the belief nodes of ``Q_current``, and informed state-space sampling.  Everything
+else -- RRG-D, batched propagation, the partial order, chance and goal constraints,
+:class:`~bbt.planners.base.Termination`, statistics and progress -- is the engine of
+:class:`~bbt.planners.base.BeliefPlanner`, run in BBT's scheme (Algorithm 1: rounds over
+``Q_current``/``Q_next``, ``NewBatch`` after ``rounds_per_batch`` rounds or when
+``Q_next`` has nothing worth expanding).
+
+Cost-to-go heuristic
+--------------------
+``h(v)`` is the least *nominal* cost of a path of graph edges from vertex ``v`` to the goal
+vertex (a backward Dijkstra over the reversed edges, weights ``edge.data.cost``); ``inf``
+when the goal cannot be reached from ``v`` in the current graph.  It is kept up to date
+incrementally (:class:`CostToGo`): RRG-D only ever *adds* vertices and edges, and a new edge
+``u -> v`` of cost ``c`` can only lower ``h(u)`` to ``c + h(v)``; the decreases are then
+propagated backwards with a priority queue, as in LPA* / dynamic shortest paths for edge
+insertions.  The result equals a from-scratch Dijkstra (:func:`dijkstra_cost_to_go`).
+
+*Admissibility.*  A belief node ``n`` at ``v`` reaches the goal along a path of edges
+``e_1..e_k``; the cost it adds is the sum of the *belief* edge costs, each of which is the
+nominal edge cost plus ``dt sum_k tr(K_k' R K_k P^_k) >= 0`` (a trace of a product of
+positive semidefinite matrices, :mod:`bbt.propagation`).  Hence the cost of any solution
+through ``n`` is at least ``n.c + sum_i cost(e_i) >= n.c + h(v)``.  Chance constraints,
+the partial order and the goal constraints (:mod:`bbt.goal`) only *remove* candidate
+solutions, so they cannot make a solution cheaper: ``f(n) = n.c + h(v(n))`` never
+overestimates the cost of the best solution through ``n`` in the current graph.  (The edge
+costs must be non-negative, as they are for every backend here: energy plus time, or path
+length.)
+
+Ordering and pruning
+--------------------
+Within a round, the nodes of ``Q_current`` are popped in increasing ``f`` (ties by cost,
+then id) instead of increasing ``c``, and expanded in groups of about ``chunk``
+(node, edge) pairs; ``Terminate`` is checked after every group, so with ``stop="first"`` the
+search ends at the group that found the first solution.  A node with
+``f(n) >= c_best`` (the best solution cost, ``inf`` before the first solution) cannot lead
+to a better solution *in the current graph*: it is not expanded, it leaves the queues and
+is *parked* at its vertex.  Because the round pops in increasing ``f``, the first such node
+ends the round ("``Q_current`` exhausted"): no node after it can improve ``c_best``.
+Before the first solution this parks exactly the nodes at vertices that cannot reach the
+goal yet (``h = inf``).
+
+Parked nodes must be able to come back.  ``c_best`` only decreases, which only makes a
+parked node more useless, but ``h`` also only decreases -- as RRG-D adds edges, a vertex
+can get a new, cheaper way to the goal (or its first one) -- and that can bring
+``n.c + h(v)`` below ``c_best`` again.  So after every batch the vertices whose ``h``
+decreased (reported by :meth:`CostToGo.update`) have their parked nodes re-tested, and those
+with ``f < c_best`` go back into ``Q_next`` (RRG-D also re-queues the nodes of every vertex
+that gains an out-edge, as in BBT; with f-contours, raising ``L`` revives nodes too).
+Thus, when the search ends, every alive node is either expanded along all of its vertex's
+out-edges or parked with ``f >= c_best`` for the final graph, where ``h`` is exact: no
+parked node could have improved the returned solution, and on the same samples an
+exhaustive run finds the same best cost as BBT and RRBT (up to the order dependence of the
+relaxed partial order, see ``tests/test_prop1.py``).
+
+f-contours (``contour``, default 0.1)
+-------------------------------------
+Before the first solution ``c_best = inf`` prunes nothing, and BBT's rounds expand every
+node of ``Q_current`` -- in BBT's env1/env2 runs 67-97% of the (node, edge) pairs it
+propagates before its first solution belong to nodes with ``f`` above that solution's cost
+(which an f-ordered search of the same graph would not need to expand).  So the
+planner also keeps a contour ``L`` and expands only nodes with ``f < min(L, c_best)``; the
+others are parked exactly as above.  When no node below the limit is left, ``L`` is raised
+to ``(1 + contour) * max(L, f_min)`` (``f_min`` the least ``f`` of the parked nodes with
+``f < c_best``, kept in a lazily cleaned heap) and the parked nodes below it come back; only
+when none is left is a new batch drawn early (BBT's ``NewBatch`` when ``Q_next`` is empty).
+``NewBatch`` after ``rounds_per_batch`` rounds is unchanged.  Within a contour the search
+is BBT's breadth-first rounds; across contours it is best-first in ``f``, a batched form of
+A*'s f-contours.  Completeness and the exhaustive result are unchanged: ``L`` only
+postpones nodes, and a run ends only when nothing with ``f < c_best`` is parked.
+``contour=None`` switches contours off (``L = inf``: plain f-ordered BBT).
+
+Informed sampling
+-----------------
+Once a solution of cost ``c*`` exists, a sample ``x`` is useful only if a path through it
+could cost less than ``c*``: ``lb(x_start, x) + lb(x, x_goal) < c*`` for any lower bound
+``lb`` on the nominal cost of graph paths between two states.  Samples are drawn from the
+usual collision-free uniform :class:`~bbt.graph.Sampler` and rejected until one satisfies
+this, at most ``max_tries`` draws; if none does (the informed set is tiny), the last uniform
+sample is used and counted (``heuristic_stats["informed_fallback"]``).  All draws come from
+the seeded sampler stream, so a seed still gives a deterministic run.
+
+For the closed-form linear backend (:class:`steering.linear.ClosedFormLinear`, edge cost
+``dt E_T(a, b) + w T dt`` with ``E_T`` the least energy ``sum u' R u`` reaching ``b`` from
+``a`` in ``T`` steps), :class:`ClosedFormCostBound` is
+
+    lb(a, b) = min( min_{T_min <= T <= T_cap} dt E_T(a, b) + w T dt,  w (T_cap + 1) dt ).
+
+It is a lower bound of the cost of *every* path of closed-form edges from ``a`` to ``b``:
+the edges' controls, concatenated, are one control sequence of ``T = T_1 + ... + T_k`` steps
+that moves ``a`` to ``b`` (each edge reaches its target exactly), so their total energy is
+at least ``E_T(a, b)`` and the path costs at least ``dt E_T(a, b) + w T dt`` with
+``T >= T_min`` (the controllability index).  Horizons above ``T_cap`` cost at least
+``w (T_cap + 1) dt`` from the time term alone, and ``T_cap = ceil(c* / (w dt))`` is chosen
+at the first solution so that this term is at least ``c*``.  Horizons whose Gramian is
+numerically singular are bounded by their time term alone (``E_T >= 0``).  The bound is
+scaled by ``1 - 1e-6`` against round-off.  Unlike the per-edge cost (horizons up to the
+backend's ``max_steps``), the bound minimises over all horizons, because a path's total
+horizon is unbounded.  With ``w = 0`` the bound tends to 0 (the energy of a slow enough
+motion vanishes for the double integrator), and for any other backend (Dubins, CasADi,
+CVXPY) no bound is derived here: those planners sample uniformly, as BBT does
+(``informed_sampling`` is reported as ``False`` by the planner).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import Counter
+from collections.abc import Callable
+
+import numpy as np
+
+from bbt.belief import BeliefNode
+from bbt.graph import Graph, Sampler
+from bbt.planners.base import BeliefPlanner
+
+__all__ = ["InformedBBT", "CostToGo", "dijkstra_cost_to_go", "ClosedFormCostBound",
+           "InformedSampler", "make_cost_bound", "supports_informed_sampling",
+           "DEFAULT_CONTOUR"]
+
+# f is compared with c_best as c + h * (1 - _H_SLACK): h is a sum of edge costs in another
+# order than the solution's cost, so it may exceed the true value by a few ulps.
+_H_SLACK = 1e-12
+# f-contour growth factor (InformedBBT(contour=...)); None disables contours.
+DEFAULT_CONTOUR = 0.1
+
+
+# ------------------------------------------------------------------------------------------
+# the cost-to-go heuristic
+def dijkstra_cost_to_go(graph: Graph, goal: int) -> np.ndarray:
+    """From-scratch backward Dijkstra: least nominal cost from every vertex to ``goal``."""
+    n = len(graph.states)
+    into: list[list[int]] = [[] for _ in range(n)]
+    for e in graph.edges:
+        into[e.target].append(e.id)
+    h = np.full(n, np.inf)
+    h[goal] = 0.0
+    heap = [(0.0, goal)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > h[u]:
+            continue
+        for eid in into[u]:
+            e = graph.edges[eid]
+            cand = e.data.cost + d
+            if cand < h[e.source]:
+                h[e.source] = cand
+                heapq.heappush(heap, (cand, e.source))
+    return h
+
+
+class CostToGo:
+    """``h(v)``: least nominal cost from ``v`` to the goal, updated as edges are added.
+
+    :meth:`update` takes the edges added to the graph since the previous call: each new edge
+    ``u -> v`` may lower ``h(u)`` to ``cost + h(v)``; every lowered vertex is pushed on a
+    priority queue and the decreases are propagated backwards along in-edges (Dijkstra
+    restricted to the affected vertices).  Edges are never removed, so values only decrease.
+    """
+
+    def __init__(self, graph: Graph, goal: int) -> None:
+        self.graph = graph
+        self.goal = int(goal)
+        self.h: list[float] = []
+        self.into: list[list[int]] = []
+        self.seen_edges = 0
+        self.relaxations = 0
+        self.update()
+
+    def __getitem__(self, v: int) -> float:
+        return self.h[v]
+
+    def values(self) -> np.ndarray:
+        return np.array(self.h, dtype=float)
+
+    def update(self) -> list[int]:
+        """Take in the new vertices and edges; returns the vertices whose ``h`` decreased."""
+        g = self.graph
+        while len(self.h) < len(g.states):
+            self.h.append(0.0 if len(self.h) == self.goal else math.inf)
+            self.into.append([])
+        h, heap = self.h, []
+        for eid in range(self.seen_edges, len(g.edges)):
+            e = g.edges[eid]
+            c = e.data.cost
+            if not c >= 0:
+                raise ValueError(f"edge {eid} has cost {c}: the cost-to-go heuristic needs "
+                                 "non-negative edge costs")
+            self.into[e.target].append(eid)
+            cand = c + h[e.target]
+            if cand < h[e.source]:
+                h[e.source] = cand
+                heapq.heappush(heap, (cand, e.source))
+        self.seen_edges = len(g.edges)
+        changed: set[int] = set()
+        while heap:
+            d, u = heapq.heappop(heap)
+            if d > h[u]:
+                continue
+            changed.add(u)
+            for eid in self.into[u]:
+                e = g.edges[eid]
+                self.relaxations += 1
+                cand = e.data.cost + d
+                if cand < h[e.source]:
+                    h[e.source] = cand
+                    heapq.heappush(heap, (cand, e.source))
+        return sorted(changed)
+
+
+# ------------------------------------------------------------------------------------------
+# informed sampling
+class ClosedFormCostBound:
+    """Lower bound on the nominal cost of any closed-form edge path between two states.
+
+    See the module docstring.  ``A``, ``B``, ``R``, ``dt``, ``time_weight`` and ``T_min``
+    are those of the :class:`steering.linear.ClosedFormLinear` backend; horizons
+    ``T_min..T_cap`` are tabulated (``T_cap`` at most ``max_cap``).
+    """
+
+    def __init__(self, A, B, R, dt: float, time_weight: float, T_min: int, T_cap: int,
+                 max_cond: float = 1e13, safety: float = 1e-6) -> None:
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float)
+        n = A.shape[0]
+        self.dt, self.w = float(dt), float(time_weight)
+        self.T_min, self.T_cap = int(T_min), int(max(T_cap, T_min))
+        self.safety = float(safety)
+        BRB = B @ np.linalg.solve(np.asarray(R, dtype=float), B.T)
+        BRB = 0.5 * (BRB + BRB.T)
+        Ts = np.arange(self.T_min, self.T_cap + 1)
+        M = np.zeros((Ts.size, n, n))           # E_T(a, b) = |M_T (b - A^T a)|^2
+        AT = np.zeros((Ts.size, n, n))
+        valid = np.zeros(Ts.size, dtype=bool)
+        W = np.zeros((n, n))
+        Ak = np.eye(n)
+        for T in range(1, self.T_cap + 1):      # W_T = A W_{T-1} A' + B R^-1 B'
+            W = A @ W @ A.T + BRB
+            W = 0.5 * (W + W.T)
+            Ak = A @ Ak
+            if T < self.T_min:
+                continue
+            i = T - self.T_min
+            AT[i] = Ak
+            lam, V = np.linalg.eigh(W)
+            if lam[0] > 0 and lam[-1] <= max_cond * lam[0] and np.isfinite(lam).all():
+                M[i] = V.T / np.sqrt(lam)[:, None]
+                valid[i] = True
+        self.Ts, self.M, self.AT, self.valid = Ts, M, AT, valid
+        self.penalty = self.w * self.dt * Ts.astype(float)
+        self.tail = self.w * self.dt * (self.T_cap + 1)
+
+    def __call__(self, Xa, Xb) -> np.ndarray:
+        """Lower bounds for the pairs ``(Xa[i], Xb[i])`` (broadcast, (k, n) -> (k,))."""
+        Xa, Xb = np.broadcast_arrays(np.atleast_2d(np.asarray(Xa, float)),
+                                     np.atleast_2d(np.asarray(Xb, float)))
+        d = Xb[:, None, :] - np.einsum("tij,kj->kti", self.AT, Xa)
+        z = np.einsum("tij,ktj->kti", self.M, d)
+        E = np.where(self.valid[None, :], np.einsum("kti,kti->kt", z, z), 0.0)
+        J = self.dt * E + self.penalty[None, :]
+        lb = np.minimum(J.min(axis=1), self.tail)
+        return lb * (1.0 - self.safety)
+
+
+def make_cost_bound(steering, c_star: float, max_cap: int = 5000):
+    """A :class:`ClosedFormCostBound` for ``steering``, or ``None`` when none is derived.
+
+    Only the closed-form linear backend with a positive time weight gets a bound (see the
+    module docstring); ``T_cap = ceil(c_star / (w dt))``, at most ``max_cap``.
+    """
+    from steering.linear import ClosedFormLinear
+
+    if not isinstance(steering, ClosedFormLinear) or not steering.time_weight > 0:
+        return None
+    if not math.isfinite(c_star):
+        return None
+    w, dt = steering.time_weight, steering.dt
+    T_cap = min(max(int(math.ceil(c_star / (w * dt))), steering.controllability_index),
+                max_cap)
+    return ClosedFormCostBound(steering.model.A, steering.model.B, steering.R, dt, w,
+                               steering.controllability_index, T_cap)
+
+
+def supports_informed_sampling(steering) -> bool:
+    """Whether :func:`make_cost_bound` derives a bound for this backend."""
+    from steering.linear import ClosedFormLinear
+
+    return isinstance(steering, ClosedFormLinear) and steering.time_weight > 0
+
+
+class InformedSampler:
+    """SampleFree restricted to ``lb(x_start, x) + lb(x, x_goal) < c*`` once ``c*`` exists.
+
+    Wraps the planner's uniform :class:`~bbt.graph.Sampler` (same seeded stream); before the
+    first solution it is that sampler.  ``stats`` counts ``informed_samples`` (accepted),
+    ``informed_rejected`` (draws outside the informed set) and ``informed_fallback``
+    (``max_tries`` draws without an informed one: the last uniform sample is returned).
+    """
+
+    def __init__(self, base: Sampler, steering, x_start, x_goal,
+                 best_cost: Callable[[], float], stats: Counter, max_tries: int = 100) -> None:
+        self.base = base
+        self.steering = steering
+        self.x_start = np.asarray(x_start, float)
+        self.x_goal = np.asarray(x_goal, float)
+        self.best_cost = best_cost
+        self.stats = stats
+        self.max_tries = int(max_tries)
+        self.bound: ClosedFormCostBound | None = None
+
+    @property
+    def dim(self) -> int:
+        return self.base.dim
+
+    def informed(self, X) -> np.ndarray:
+        """Which states of ``X`` (k, n) lie in the informed set of the current ``c*``."""
+        c = self.best_cost()
+        X = np.atleast_2d(np.asarray(X, float))
+        if not math.isfinite(c):
+            return np.ones(len(X), dtype=bool)
+        if self.bound is None:
+            self.bound = make_cost_bound(self.steering, c)
+        return self.bound(self.x_start, X) + self.bound(X, self.x_goal) < c
+
+    def __call__(self) -> np.ndarray:
+        x = self.base()
+        if not math.isfinite(self.best_cost()):
+            return x
+        for i in range(self.max_tries):
+            if i:
+                x = self.base()
+            if self.informed(x[None])[0]:
+                self.stats["informed_samples"] += 1
+                return x
+            self.stats["informed_rejected"] += 1
+        self.stats["informed_fallback"] += 1
+        return x
+
+
+# ------------------------------------------------------------------------------------------
+# the planner
+class InformedBBT(BeliefPlanner):
+    """BBT with cost-to-go ordering and pruning, and informed sampling (module docstring).
+
+    ``informed_sampling`` (default: ``settings.informed_sampling``) switches the informed
+    sampler on or off; it is on only for backends with a cost bound
+    (:func:`supports_informed_sampling`), see :attr:`informed_sampling`.  ``contour``
+    (``alpha >= 0`` or ``None``) turns on f-contours: only nodes with ``f < L`` are expanded,
+    and ``L`` is raised to ``(1 + alpha) * max(L, min f)`` when nothing below it is left.
+
+    ``heuristic_stats`` counts ``parked`` (park events, a node may be parked repeatedly),
+    ``revived``, ``contours`` (raises of ``L``) and the informed sampler's
+    ``informed_samples``, ``informed_rejected`` and ``informed_fallback``.
+    """
+
+    name = "informed"
+
+    def __init__(self, problem, *, informed_sampling: bool | None = None,
+                 contour: float | None = DEFAULT_CONTOUR, **kwargs) -> None:
+        super().__init__(problem, **kwargs)
+        self.h = CostToGo(self.graph, self.v_goal)
+        self.heuristic_stats: Counter = Counter()
+        self._parked: dict[int, dict[int, None]] = {}
+        self._heap: list[tuple[float, int]] = []
+        if contour is not None and not contour >= 0:
+            raise ValueError(f"contour must be >= 0 or None, got {contour}")
+        self.contour = contour
+        self.limit_L = 0.0 if contour is not None else math.inf
+        want = (getattr(self.settings, "informed_sampling", True) if informed_sampling is None
+                else bool(informed_sampling))
+        self.informed_sampling = bool(want) and supports_informed_sampling(self.steering)
+        if self.informed_sampling:
+            self.graph.sampler = InformedSampler(
+                self.sampler, self.steering, problem.x0, problem.goal.state,
+                self.best_cost, self.heuristic_stats)
+
+    # -- the heuristic ---------------------------------------------------------------------
+    def best_cost(self) -> float:
+        return math.inf if self.best is None else self.best.cost
+
+    def f(self, node: BeliefNode) -> float:
+        """``n.c + h(v(n))``: a lower bound on the cost of any solution through ``node``."""
+        return node.cost + self.h[node.vertex]
+
+    def _f_test(self, node: BeliefNode) -> float:
+        # h is a sum of edge costs in another order than the solution's cost: a few ulps off
+        return node.cost + self.h[node.vertex] * (1.0 - _H_SLACK)
+
+    def useless(self, node: BeliefNode) -> bool:
+        """True when ``node`` cannot lead to a solution cheaper than the best one."""
+        return self._f_test(node) >= self.best_cost()
+
+    def _expandable(self, node: BeliefNode) -> bool:
+        return self._f_test(node) < min(self.best_cost(), self.limit_L)
+
+    def _park(self, node: BeliefNode) -> None:
+        self._parked.setdefault(node.vertex, {})[node.id] = None
+        heapq.heappush(self._heap, (self.f(node), node.id))
+        self.heuristic_stats["parked"] += 1
+
+    def _unpark(self, node: BeliefNode) -> None:
+        parked = self._parked.get(node.vertex)
+        if parked:
+            parked.pop(node.id, None)
+
+    def _is_parked(self, node: BeliefNode) -> bool:
+        return node.alive and node.id in self._parked.get(node.vertex, ())
+
+    def _revive(self, vertices, queue: dict) -> None:
+        """Re-test the parked nodes of ``vertices`` (whose ``h`` decreased)."""
+        for v in vertices:
+            parked = self._parked.get(v)
+            if not parked:
+                continue
+            for nid in list(parked):
+                nd = self.tree.nodes[nid]
+                if not nd.alive:
+                    del parked[nid]
+                elif self._expandable(nd):
+                    del parked[nid]
+                    queue[nid] = None
+                    self.heuristic_stats["revived"] += 1
+                else:                     # keep the contour heap's key = the current f
+                    heapq.heappush(self._heap, (self.f(nd), nid))
+
+    def _raise_limit(self, queue: dict) -> bool:
+        """f-contours: raise ``L`` past the least parked ``f < c_best``; False if none."""
+        if self.contour is None:
+            return False
+        heap, nodes = self._heap, self.tree.nodes
+        while heap and not self._is_parked(nodes[heap[0][1]]):
+            heapq.heappop(heap)
+        if not heap or not self._f_test(nodes[heap[0][1]]) < self.best_cost():
+            return False
+        f_min = heap[0][0]
+        self.limit_L = max(self.limit_L * (1.0 + self.contour),
+                           f_min * (1.0 + self.contour), math.nextafter(f_min, math.inf))
+        self.heuristic_stats["contours"] += 1
+        while heap and heap[0][0] < self.limit_L:
+            _, nid = heapq.heappop(heap)
+            nd = nodes[nid]
+            if self._is_parked(nd) and self._expandable(nd):
+                self._unpark(nd)
+                queue[nid] = None
+                self.heuristic_stats["revived"] += 1
+        return True
+
+    def parked_count(self) -> int:
+        return sum(1 for p in self._parked.values() for nid in p if self.tree.nodes[nid].alive)
+
+    # -- Algorithm 1 with f-ordering ---------------------------------------------------------
+    def _new_batch(self, q_next: dict) -> None:
+        self.stats.batches += 1
+        self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
+                         budget=self.term.max_samples)
+        self._revive(self.h.update(), q_next)
+        self.report()
+
+    def _live(self, queue: dict) -> bool:
+        nodes = self.tree.nodes
+        return any(nodes[i].alive and self._expandable(nodes[i]) for i in queue)
+
+    def _round(self, q_current: dict, q_next: dict) -> bool:
+        """Pop ``Q_current`` in increasing ``f``; returns True when ``Terminate`` holds."""
+        nodes = [self.tree.nodes[i] for i in q_current if self.tree.nodes[i].alive]
+        nodes.sort(key=lambda nd: (self.f(nd), nd.cost, nd.id))
+        out, chunk, reexpand = self.graph.out, self.settings.chunk, self.settings.reexpand
+        i = 0
+        while i < len(nodes):
+            group: list[BeliefNode] = []
+            pairs = 0
+            while i < len(nodes) and pairs < chunk:
+                nd = nodes[i]
+                if not nd.alive:
+                    i += 1
+                    continue
+                if not self._expandable(nd):
+                    break
+                group.append(nd)
+                pairs += len(out[nd.vertex]) - (0 if reexpand else nd.expanded)
+                i += 1
+            if not group:
+                break
+            for nd in group:
+                self._unpark(nd)
+            for new in self.expand(group):
+                q_next[new.id] = None
+            if self.should_stop():
+                return True
+        # The rest cannot beat c_best (or lies beyond the contour) in the current graph:
+        # "Q_current exhausted".
+        for nd in nodes[i:]:
+            if nd.alive:
+                self._park(nd)
+        return False
+
+    def _run(self) -> None:
+        q_next: dict[int, None] = {}
+        self._new_batch(q_next)
+        q_current, q_next = q_next, {}
+        rounds = 0
+        while True:
+            if q_current:
+                if self._round(q_current, q_next):
+                    return
+                rounds += 1
+            if self.should_stop():
+                return
+            if self.samples_left() and rounds >= self.settings.rounds_per_batch:
+                self._new_batch(q_next)
+                rounds = 0
+            while not self._live(q_next):
+                if self._raise_limit(q_next):
+                    break
+                if not self.samples_left() or self.should_stop():
+                    return
+                self._new_batch(q_next)
+                rounds = 0
+            q_current, q_next = q_next, {}
