@@ -1,15 +1,35 @@
-"""Benchmarks (figures, not tests): ``bbt bench propagation``.
+"""Benchmarks (figures, not tests): ``bbt bench propagation|chance|planners|scaling``.
 
 Measured in one run so that variants compare as ratios on a shared, noisy machine.
+
+* :func:`bench_propagation` -- the batched covariance recursion versus the per-pair loop.
+* :func:`bench_chance` -- both chance evaluators on the steps of (node, edge) pairs taken
+  from a real BBT run on env1, batched in one call.
+* :func:`bench_planners` -- every planner on every experiment: time and propagations to
+  the first solution, best cost at fixed time budgets, and the share of the time spent in
+  steering, propagation, chance constraints, nearest-neighbour search and bookkeeping
+  (measured by :class:`TimeShares`, perf_counter wrappers installed for the benchmark).
+* :func:`bench_scaling` -- time per BBT batch as the graph grows, and the nearest-neighbour
+  query time of the KD-tree structure versus brute force at the same sizes.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 import time
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["bench_propagation"]
+__all__ = ["bench_propagation", "bench_chance", "bench_planners", "bench_scaling",
+           "TimeShares", "SHARES", "default_configs", "format_chance", "format_planners",
+           "format_scaling", "plot_scaling"]
+
+ENV1 = Path(__file__).resolve().parent / "examples" / "double_integrator_env1.toml"
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
 def _edges(n_pairs: int, steps: int, seed: int):
@@ -53,6 +73,7 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     """
     from bbt.propagation import Propagator, propagate_batch, propagate_reference
 
+    loop_pairs = min(loop_pairs, pairs)
     m, P0, Pt0, edges = _edges(pairs, steps, seed)
     prop = Propagator(m, np.eye(2), _NoChance())
     best_b = np.inf
@@ -73,3 +94,768 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     loop = loop_pairs * steps / best_l
     return {"pairs": pairs, "steps_per_pair": steps, "batched_steps_per_s": batched,
             "loop_steps_per_s": loop, "speedup": batched / loop}
+
+
+# ------------------------------------------------------------------------------------------
+# shared helpers
+
+
+def _load(config):
+    from bbt.config import load_problem
+
+    return load_problem(config)
+
+
+def _quartiles(values) -> dict | None:
+    """Median and inter-quartile range of the non-None values (None when there are none)."""
+    v = [float(x) for x in values if x is not None]
+    if not v:
+        return None
+    q1, med, q3 = np.percentile(v, [25, 50, 75])
+    return {"median": float(med), "q1": float(q1), "q3": float(q3), "n": len(v)}
+
+
+def _median(values) -> float | None:
+    v = [float(x) for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+# ------------------------------------------------------------------------------------------
+# chance constraints
+
+
+class _RecordingChance:
+    """Chance evaluator that accepts everything and keeps the inputs of its (single) call."""
+
+    delta = 1.0
+    name = "recorder"
+
+    def probabilities(self, means, covs, clearance=None, decide=False):
+        self.means = np.array(means, dtype=float)
+        self.covs = np.array(covs, dtype=float)
+        self.clearance = np.array(clearance, dtype=float)
+        return np.zeros(len(self.means))
+
+
+def _captured_pairs(problem, pc, seed: int, max_samples: int | None):
+    """(P0, Pt0, edges) of every (node, edge) pair a BBT run to its first solution propagated."""
+    from bbt.api import settings_from_config
+    from bbt.planners import BBT, Termination
+
+    term = Termination(stop="first",
+                       max_samples=pc.max_samples if max_samples is None else max_samples)
+    pl = BBT(problem, seed=seed, termination=term, settings=settings_from_config(pc))
+    calls = []
+    batch = pl.prop.batch
+
+    def capture(P0, Pt0, edges):
+        calls.append((np.array(P0, dtype=float), np.array(Pt0, dtype=float), list(edges)))
+        return batch(P0, Pt0, edges)
+
+    pl.prop.batch = capture
+    result = pl.solve()
+    if result.interrupted:
+        raise KeyboardInterrupt
+    if not calls:
+        raise RuntimeError("the planning run propagated no (node, edge) pair")
+    P0 = np.concatenate([c[0] for c in calls])
+    Pt0 = np.concatenate([c[1] for c in calls])
+    edges = [e for c in calls for e in c[2]]
+    return P0, Pt0, edges, result
+
+
+def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None,
+                 run_samples: int | None = None) -> dict:
+    """Throughput of both chance evaluators, batched over all steps of many pairs in one call.
+
+    A BBT run (``seed``) on ``config`` (default: env1) to its first solution records every
+    (node, edge) pair it propagates; ``pairs`` of them (a seeded random subset) are propagated
+    once more with a recording evaluator, which yields the position means, covariances and
+    clearances of all their steps exactly as the planner hands them to the chance check in
+    one call.  On these steps, in the same run (``repeats`` interleaved repetitions, median):
+
+    * Monte Carlo in planner mode (``decide=True``: clearance skip, radial bound, then the
+      remaining steps tested point by point),
+    * Monte Carlo full estimate (``decide=False``: clearance skip, all other steps tested),
+    * the Gaussian bound (every step).
+
+    The Monte Carlo counts are measured, not inferred: the points handed to
+    ``Environment.in_collision`` are counted in an extra untimed call.  Throughputs are
+    steps per second over *all* steps, and for Monte Carlo also tested points per second
+    (points actually tested only).  The keys are those of the returned dict (see the code);
+    ``gb_over_mc_planner`` is the ratio of the steps-per-second figures.
+    """
+    from bbt.chance import GaussianBoundChance, MonteCarloChance
+    from bbt.propagation import Propagator, propagate_batch
+
+    if pairs < 1 or repeats < 1:
+        raise ValueError("pairs and repeats must be at least 1")
+    config = ENV1 if config is None else config
+    problem, pc = _load(config)
+    P0, Pt0, edges, _ = _captured_pairs(problem, pc, seed, run_samples)
+    rng = np.random.default_rng(seed)
+    take = np.sort(rng.choice(len(edges), size=min(pairs, len(edges)), replace=False))
+    rec = _RecordingChance()
+    propagate_batch(Propagator(problem.model, problem.R, rec), P0[take], Pt0[take],
+                    [edges[i] for i in take])
+    means, covs, clear = rec.means, rec.covs, rec.clearance
+    S = len(means)
+    env = problem.environment
+    mc = MonteCarloChance(env, problem.delta, samples=problem.chance_samples,
+                          seed=problem.chance_seed)
+    gb = GaussianBoundChance(env, problem.delta)
+
+    # Counts: points actually handed to the collision test (one untimed call each).
+    counted = [0]
+    in_collision = env.in_collision
+
+    def counting(points):
+        counted[0] += int(np.prod(np.shape(points)[:-1]))
+        return in_collision(points)
+
+    env.in_collision = counting
+    try:
+        p_dec = mc.probabilities(means, covs, clear, decide=True)
+        pts_dec, counted[0] = counted[0], 0
+        p_est = mc.probabilities(means, covs, clear)
+        pts_est = counted[0]
+    finally:
+        del env.in_collision
+    if not np.array_equal(p_dec < mc.delta, p_est < mc.delta):
+        raise RuntimeError("Monte Carlo planner mode and full estimate decide differently")
+    skipped = int(np.count_nonzero(mc.skip_mask(covs, clear)))
+    tested_dec = pts_dec // mc.samples
+    tested_est = pts_est // mc.samples
+
+    t_dec, t_est, t_gb = [], [], []
+    clock = time.perf_counter
+    for _ in range(repeats):
+        t = clock()
+        mc.probabilities(means, covs, clear, decide=True)
+        t_dec.append(clock() - t)
+        t = clock()
+        mc.probabilities(means, covs, clear)
+        t_est.append(clock() - t)
+        t = clock()
+        p_gb = gb.probabilities(means, covs, clear)
+        t_gb.append(clock() - t)
+    s_dec, s_est, s_gb = (float(np.median(t)) for t in (t_dec, t_est, t_gb))
+    return {
+        "config": str(config), "problem": problem.name, "seed": seed, "repeats": repeats,
+        "pairs": int(len(take)), "pairs_available": len(edges), "steps": S,
+        "delta": mc.delta, "mc_samples": mc.samples,
+        "mc_steps_skipped": skipped,
+        "mc_steps_bounded": int(S - skipped - tested_dec),
+        "mc_steps_tested": int(tested_dec), "mc_points_tested": int(pts_dec),
+        "mc_planner_s": s_dec, "mc_planner_steps_per_s": S / s_dec,
+        "mc_planner_points_per_s": pts_dec / s_dec,
+        "mc_estimate_steps_tested": int(tested_est), "mc_estimate_points_tested": int(pts_est),
+        "mc_estimate_s": s_est, "mc_estimate_steps_per_s": S / s_est,
+        "mc_estimate_points_per_s": pts_est / s_est,
+        "gb_s": s_gb, "gb_steps_per_s": S / s_gb,
+        "gb_over_mc_planner": (S / s_gb) / (S / s_dec),
+        "mc_steps_over_delta": int(np.count_nonzero(p_est >= mc.delta)),
+        "gb_steps_over_delta": int(np.count_nonzero(p_gb >= gb.delta)),
+    }
+
+
+def format_chance(r: dict) -> str:
+    """Markdown table of :func:`bench_chance`."""
+    S = r["steps"]
+    lines = [
+        f"chance constraints on {r['problem']}: {r['pairs']} (node, edge) pairs of a BBT run "
+        f"(seed {r['seed']}, {r['pairs_available']} propagated to its first solution), "
+        f"{S} steps in one call, delta {r['delta']}, median of {r['repeats']}",
+        "",
+        "| evaluator | steps | skipped (clearance) | decided by radial bound | tested steps "
+        "| tested points | time [s] | steps/s | tested points/s | steps with P >= delta |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| Monte Carlo ({r['mc_samples']} samples), planner mode | {S} | "
+        f"{r['mc_steps_skipped']} | {r['mc_steps_bounded']} | {r['mc_steps_tested']} | "
+        f"{r['mc_points_tested']:,} | {r['mc_planner_s']:.4f} | "
+        f"{r['mc_planner_steps_per_s']:,.0f} | {r['mc_planner_points_per_s']:,.0f} | "
+        f"{r['mc_steps_over_delta']} |",
+        f"| Monte Carlo ({r['mc_samples']} samples), full estimate | {S} | "
+        f"{r['mc_steps_skipped']} | - | {r['mc_estimate_steps_tested']} | "
+        f"{r['mc_estimate_points_tested']:,} | {r['mc_estimate_s']:.4f} | "
+        f"{r['mc_estimate_steps_per_s']:,.0f} | {r['mc_estimate_points_per_s']:,.0f} | "
+        f"{r['mc_steps_over_delta']} |",
+        f"| Gaussian bound | {S} | - | - | {S} | - | {r['gb_s']:.4f} | "
+        f"{r['gb_steps_per_s']:,.0f} | - | {r['gb_steps_over_delta']} |",
+        "",
+        f"Gaussian bound / Monte Carlo (planner mode), steps per second: "
+        f"{r['gb_over_mc_planner']:.1f}x",
+    ]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------
+# time shares of a planning run
+
+SHARES = ("steering", "propagation", "chance", "nearest", "bookkeeping")
+_TIMED = ("steering", "propagation", "chance", "nearest", "append_belief")
+
+
+def _timed_targets():
+    """(class, attribute, category) of every wrapped function."""
+    from bbt.belief import BeliefTree
+    from bbt.chance import GaussianBoundChance, MonteCarloChance
+    from bbt.graph import Graph
+    from bbt.nearest import NearestNeighbors
+    from bbt.propagation import Propagator
+
+    return [
+        (Graph, "steer", "steering"),                       # Connect + ObstacleFree + EdgeData
+        (Propagator, "batch", "propagation"),               # propagate_batch minus chance
+        (MonteCarloChance, "probabilities", "chance"),
+        (GaussianBoundChance, "probabilities", "chance"),
+        (NearestNeighbors, "add", "nearest"),
+        (NearestNeighbors, "nearest", "nearest"),
+        (NearestNeighbors, "within", "nearest"),
+        (BeliefTree, "append", "append_belief"),            # part of bookkeeping
+    ]
+
+
+class TimeShares:
+    """Exclusive wall time per category, from ``time.perf_counter`` wrappers.
+
+    :meth:`installed` replaces ``Graph.steer`` (steering: Connect, ObstacleFree and the edge
+    data), ``Propagator.batch`` (the covariance recursion of ``propagate_batch``), the chance
+    evaluators' ``probabilities`` (chance), ``NearestNeighbors.add/nearest/within``
+    (nearest) and ``BeliefTree.append`` (AppendBelief with dominance, reported as a part of
+    bookkeeping) by timing wrappers, and restores the originals on exit.  A nested call is
+    charged to the innermost wrapped function only, so the chance call inside a propagation
+    counts as chance and not as propagation.  Bookkeeping is the rest of the run's time
+    (queues, sampling, AppendBelief, the planners' loops).
+    """
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(_TIMED, 0.0)
+        self.calls = dict.fromkeys(_TIMED, 0)
+        self._stack: list[list[float]] = []
+
+    def _wrap(self, category: str, fn):
+        seconds, calls, stack, clock = self.seconds, self.calls, self._stack, time.perf_counter
+
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            frame = [0.0]
+            stack.append(frame)
+            t0 = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = clock() - t0
+                stack.pop()
+                seconds[category] += dt - frame[0]
+                calls[category] += 1
+                if stack:
+                    stack[-1][0] += dt
+
+        return timed
+
+    @contextmanager
+    def installed(self):
+        """Install the wrappers for the duration of the ``with`` block."""
+        saved = []
+        try:
+            for cls, name, category in _timed_targets():
+                orig = cls.__dict__[name]
+                saved.append((cls, name, orig))
+                setattr(cls, name, self._wrap(category, orig))
+            yield self
+        finally:
+            for cls, name, orig in reversed(saved):
+                setattr(cls, name, orig)
+
+    def snapshot(self, total: float) -> dict:
+        """Seconds per category of a run that has lasted ``total`` seconds so far
+        (``bookkeeping`` is the rest; ``append_belief`` is a part of it), and the number of
+        wrapped calls so far (``wrapped_calls``, to bound the instrumentation's cost)."""
+        s = {c: self.seconds[c] for c in SHARES[:-1]}
+        s["bookkeeping"] = max(float(total) - sum(s.values()), 0.0)
+        s["append_belief"] = self.seconds["append_belief"]
+        s["total"] = float(total)
+        s["wrapped_calls"] = sum(self.calls.values())
+        return s
+
+
+def _shares(seconds: dict | None) -> dict | None:
+    if seconds is None or not seconds["total"] > 0:
+        return None
+    return {c: seconds[c] / seconds["total"] for c in (*SHARES, "append_belief")}
+
+
+def _cost_at(trace, budget: float) -> float | None:
+    costs = [c for t, c in trace if t <= budget]
+    return float(min(costs)) if costs else None
+
+
+def _profiled_run(config, planner: str, seed: int, *, budgets: Sequence[float],
+                  max_time: float, max_samples: int | None) -> dict:
+    """One planning run with the time-share wrappers installed.
+
+    The run lasts until the largest budget has passed *and* a solution was found (so that the
+    time to the first solution is never censored by the budgets), or until the sample budget
+    and the queues are exhausted, or at the latest ``max_time`` seconds.  Up to the first
+    solution the run is the one ``stop="first"`` would make; best cost at a budget ``b`` is
+    the best solution found by ``b``, as ``stop="time"`` with ``time_limit=b`` reports it.
+    """
+    from bbt.api import settings_from_config
+    from bbt.planners import PLANNERS, Termination
+
+    problem, pc = _load(config)
+    horizon = max(budgets)
+    samples = pc.max_samples if max_samples is None else max_samples
+    term = Termination(stop="time", time_limit=max(max_time, horizon), max_samples=samples)
+    pl = PLANNERS[planner](problem, seed=seed, termination=term,
+                           settings=settings_from_config(pc))
+    timers = TimeShares()
+    marks: dict = {}
+
+    def out_of_time() -> bool:
+        # like stop="time" with time_limit=horizon (checked by expand() after every chunk),
+        # except that a run without a solution goes on until max_time
+        t = pl.elapsed()
+        return t >= term.time_limit or (pl.best is not None and t >= horizon)
+
+    def should_stop() -> bool:
+        return pl.interrupted or out_of_time()
+
+    consider = pl._consider_solution
+
+    def consider_solution(node) -> None:
+        first = pl.best is None
+        consider(node)
+        if first and pl.best is not None:
+            marks["first"] = timers.snapshot(pl.elapsed())
+
+    run = pl._run
+
+    def run_marked() -> None:
+        try:
+            run()
+        finally:
+            marks["run"] = timers.snapshot(pl.elapsed())
+
+    pl.out_of_time = out_of_time
+    pl.should_stop = should_stop
+    pl._consider_solution = consider_solution
+    pl._run = run_marked
+    with timers.installed():
+        result = pl.solve()
+    if result.interrupted:
+        raise KeyboardInterrupt
+    s = result.stats
+    return {
+        "seed": int(seed), "status": result.status.value,
+        "first_solution_time_s": result.first_solution_time_s,
+        "first_solution_propagations": result.first_solution_propagations,
+        "best_cost": result.best_cost,
+        "best_cost_at": {f"{b:g}": _cost_at(result.trace, b) for b in budgets},
+        "run_s": marks.get("run", {}).get("total"),
+        "samples": int(s["samples"]), "vertices": int(s["vertices"]),
+        "propagations": int(s["propagations"]),
+        "seconds_first": marks.get("first"), "seconds_run": marks.get("run"),
+        "shares_first": _shares(marks.get("first")), "shares_run": _shares(marks.get("run")),
+        "wrapped_calls": dict(timers.calls),
+        "note": result.note,
+    }
+
+
+def default_configs() -> list[Path]:
+    """The experiment files ``experiments/*.toml`` of the source tree (sorted)."""
+    return sorted(EXPERIMENTS.glob("*.toml"))
+
+
+def _select_configs(configs, include_slow: bool):
+    chosen, skipped = [], []
+    for path in configs:
+        try:
+            problem, _ = _load(path)
+        except Exception as exc:  # "every experiment that loads": report the others
+            skipped.append({"config": str(path), "reason": f"does not load: {exc}"})
+            continue
+        if problem.steering_backend == "casadi" and not include_slow:
+            skipped.append({"config": str(path), "reason": "casadi steering (slow); "
+                            "--include-slow runs it"})
+            continue
+        chosen.append((Path(path), problem.name))
+    return chosen, skipped
+
+
+def _summarize(config, name, planner, runs, budgets) -> dict:
+    solved = [r for r in runs if r["first_solution_time_s"] is not None]
+
+    def share_medians(key, rs):
+        rs = [r[key] for r in rs if r[key] is not None]
+        if not rs:
+            return None
+        return {c: float(np.median([x[c] for x in rs])) for c in (*SHARES, "append_belief")}
+
+    def pooled(key, rs):
+        rs = [r[key] for r in rs if r[key] is not None]
+        total = sum(x["total"] for x in rs)
+        if not rs or not total > 0:
+            return None
+        return {c: sum(x[c] for x in rs) / total for c in (*SHARES, "append_belief")}
+
+    cost_at = {}
+    for b in budgets:
+        k = f"{b:g}"
+        vals = [r["best_cost_at"][k] for r in runs if r["best_cost_at"][k] is not None]
+        cost_at[k] = {"median": _median(vals), "q1q3": None if not vals else
+                      [float(x) for x in np.percentile(vals, [25, 75])], "solved": len(vals)}
+    return {
+        "config": str(config), "problem": name, "planner": planner,
+        "seeds": len(runs), "solved": len(solved),
+        "first_solution_time_s": _quartiles(r["first_solution_time_s"] for r in runs),
+        "first_solution_propagations":
+            _quartiles(r["first_solution_propagations"] for r in runs),
+        "best_cost_at": cost_at,
+        "time_shares_first": share_medians("shares_first", solved),
+        "time_shares_first_pooled": pooled("seconds_first", solved),
+        "time_shares_run": share_medians("shares_run", runs),
+        "runs": runs,
+    }
+
+
+def bench_planners(configs: Sequence | None = None, seeds: int = 5,
+                   budgets: Sequence[float] = (1.0, 3.0, 10.0), include_slow: bool = False,
+                   max_samples: int | None = None, max_time: float = 120.0,
+                   planners: Sequence[str] | None = None,
+                   log: Callable[[str], None] | None = None) -> dict:
+    """Every planner on every experiment config, seeds ``0..seeds-1``.
+
+    Per (config, planner): time and propagations to the first solution (median and IQR over
+    the solved seeds), best cost at each time budget (median over the seeds solved by then),
+    and the share of the time to the first solution (``time_shares_first``: median over the
+    solved seeds of each run's share; ``..._pooled``: summed seconds over summed time) and of
+    the whole run (``time_shares_run``) spent in ``steering``, ``propagation``, ``chance``,
+    ``nearest`` and ``bookkeeping`` (the rest; ``append_belief`` is the part of it spent in
+    AppendBelief), measured by :class:`TimeShares`.  See :func:`_profiled_run` for when a
+    run stops.  Runs are interleaved (seed-major) so that machine noise spreads over all
+    variants.  ``configs`` defaults to :func:`default_configs`; files that do not load are
+    reported under ``skipped``, as are casadi-steered ones unless ``include_slow``.
+    """
+    from bbt.planners import PLANNERS
+
+    budgets = sorted(float(b) for b in budgets)
+    if not budgets or not all(b > 0 and math.isfinite(b) for b in budgets):
+        raise ValueError("budgets must be positive finite numbers")
+    if seeds < 1:
+        raise ValueError("seeds must be at least 1")
+    names = list(PLANNERS) if planners is None else list(planners)
+    chosen, skipped = _select_configs(default_configs() if configs is None else configs,
+                                      include_slow)
+    runs: dict = {(str(c), p): [] for c, _ in chosen for p in names}
+    for seed in range(seeds):
+        for config, name in chosen:
+            for planner in names:
+                rec = _profiled_run(config, planner, seed, budgets=budgets, max_time=max_time,
+                                    max_samples=max_samples)
+                runs[(str(config), planner)].append(rec)
+                if log is not None:
+                    t = rec["first_solution_time_s"]
+                    log(f"{name} {planner} seed {seed}: {rec['status']}, first solution "
+                        f"{'-' if t is None else f'{t:.2f} s'}, run {rec['run_s']:.1f} s")
+    results = [_summarize(c, name, p, runs[(str(c), p)], budgets)
+               for c, name in chosen for p in names]
+    return {"seeds": seeds, "budgets_s": budgets, "planners": names,
+            "max_samples": max_samples, "max_time_s": max_time,
+            "configs": [str(c) for c, _ in chosen], "skipped": skipped, "results": results}
+
+
+def format_planners(r: dict) -> str:
+    """Markdown tables of :func:`bench_planners`."""
+
+    def q(d, spec):
+        if d is None:
+            return "-"
+        return f"{d['median']:{spec}} [{d['q1']:{spec}}, {d['q3']:{spec}}]"
+
+    def pct(d, c):
+        return "-" if d is None else f"{100 * d[c]:.1f}"
+
+    bud = [f"{b:g}" for b in r["budgets_s"]]
+    head = ("| problem | planner | solved | first solution [s] median [IQR] | propagations "
+            "median [IQR] | " + " | ".join(f"cost @ {b} s (n)" for b in bud) + " |")
+    out = [f"{r['seeds']} seeds per (problem, planner); budgets {', '.join(bud)} s", "",
+           head, "|" + "---|" * (5 + len(bud))]
+    for s in r["results"]:
+        costs = []
+        for b in bud:
+            c = s["best_cost_at"][b]
+            costs.append("-" if c["median"] is None else f"{c['median']:.2f} ({c['solved']})")
+        out.append(f"| {s['problem']} | {s['planner']} | {s['solved']}/{s['seeds']} | "
+                   f"{q(s['first_solution_time_s'], '.2f')} | "
+                   f"{q(s['first_solution_propagations'], '.0f')} | " + " | ".join(costs) + " |")
+    for key, title in (("time_shares_first", "to the first solution"),
+                       ("time_shares_run", f"over the whole run (until {bud[-1]} s and a "
+                        "first solution, or until exhausted)")):
+        out += ["", f"share of the time {title}, % (median over seeds; bookkeeping = the "
+                "rest, of which AppendBelief in parentheses)", "",
+                "| problem | planner | steering | propagation | chance | nearest | "
+                "bookkeeping (AppendBelief) |", "|---|---|---:|---:|---:|---:|---:|"]
+        for s in r["results"]:
+            d = s[key]
+            out.append(f"| {s['problem']} | {s['planner']} | " + " | ".join(
+                pct(d, c) for c in SHARES[:-1]) + f" | {pct(d, 'bookkeeping')} "
+                f"({pct(d, 'append_belief')}) |")
+    for sk in r["skipped"]:
+        out.append(f"\nskipped {sk['config']}: {sk['reason']}")
+    return "\n".join(out)
+
+
+# ------------------------------------------------------------------------------------------
+# scaling
+
+
+def _nn_sizes(n: int) -> list[int]:
+    sizes = [m * 10**e for e in range(1, 8) for m in (1, 2, 5) if m * 10**e < n]
+    return [*sizes, n]
+
+
+def _kd_nearest(nn, Q, W, WQ, r):
+    return [nn.nearest(q)[0] for q in Q]
+
+
+def _kd_within(nn, Q, W, WQ, r):
+    return [nn.within(q, r) for q in Q]
+
+
+def _brute_nearest(nn, Q, W, WQ, r):
+    return [int(np.argmin(np.sqrt(((W - wq) ** 2).sum(axis=1)))) for wq in WQ]
+
+
+def _brute_within(nn, Q, W, WQ, r):
+    out = []
+    for wq in WQ:
+        d = np.sqrt(((W - wq) ** 2).sum(axis=1))
+        idx = np.flatnonzero(d <= r)
+        out.append(idx[np.lexsort((idx, d[idx]))])
+    return out
+
+
+_NN_QUERIES = (("kd_nearest", _kd_nearest), ("brute_nearest", _brute_nearest),
+               ("kd_within", _kd_within), ("brute_within", _brute_within))
+
+
+def _nn_timing(states: np.ndarray, weights, low, high, radius_of, sizes, queries: int,
+               repeats: int, seed: int) -> list[dict]:
+    """Per-query time of NearestNeighbors (KD-tree + tail) versus a brute-force scan (one
+    vectorised numpy pass over all vertices per query, the same metric and result order)."""
+    from bbt.nearest import NearestNeighbors
+
+    rng = np.random.default_rng(seed)
+    dim = states.shape[1]
+    rows = []
+    clock = time.perf_counter
+    for n in sizes:
+        nn = NearestNeighbors(dim, weights)
+        for x in states[:n]:
+            nn.add(x)
+        W = nn.w * states[:n]
+        r = radius_of(n)
+        Q = low + (high - low) * rng.random((queries, dim))
+        args = (nn, Q, W, nn.w * Q, r)
+        times: dict[str, list[float]] = {k: [] for k, _ in _NN_QUERIES}
+        res = {}
+        for _ in range(repeats):
+            for key, fn in _NN_QUERIES:
+                t = clock()
+                res[key] = fn(*args)
+                times[key].append(clock() - t)
+        mismatches = sum(a != b for a, b in zip(res["kd_nearest"], res["brute_nearest"],
+                                                strict=True))
+        mismatches += sum(not np.array_equal(a, b) for a, b in zip(res["kd_within"],
+                                                                   res["brute_within"],
+                                                                   strict=True))
+        row = {"n": int(n), "radius": float(r), "queries": queries,
+               "mean_neighbors": float(np.mean([len(a) for a in res["kd_within"]])),
+               "mismatches": int(mismatches)}
+        for key, ts in times.items():
+            row[f"{key}_us"] = 1e6 * float(np.median(ts)) / queries
+        row["kd_us"] = row["kd_nearest_us"] + row["kd_within_us"]
+        row["brute_us"] = row["brute_nearest_us"] + row["brute_within_us"]
+        rows.append(row)
+    return rows
+
+
+def _bins(rows: list[dict], n: int) -> list[dict]:
+    edges = sorted({max(1, round(n * f)) for f in (0.05, 0.1, 0.2, 0.4, 0.6, 0.8, 1.0)})
+    out, lo = [], 0
+    for hi in edges:
+        sel = [r for r in rows if lo < r["vertices"] <= hi] if hi < edges[-1] else \
+            [r for r in rows if r["vertices"] > lo]
+        if sel:
+            out.append({
+                "vertices_from": lo, "vertices_to": int(max(r["vertices"] for r in sel)),
+                "batches": len(sel),
+                "edges_at_end": int(max(r["edges"] for r in sel)),
+                "belief_nodes_at_end": int(max(r["belief_nodes"] for r in sel)),
+                "graph_s": _median(r["graph_s"] for r in sel),
+                "search_s": _median(r["search_s"] for r in sel),
+                "batch_s": _median(r["batch_s"] for r in sel),
+            })
+        lo = hi
+    return out
+
+
+def bench_scaling(vertices: int = 5000, seed: int = 0, config=None, queries: int = 200,
+                  repeats: int = 3, log: Callable[[str], None] | None = None) -> dict:
+    """Time per BBT batch (RRG-D batch + the search rounds up to the next batch) as the graph
+    grows to ``vertices`` vertices, and nearest-neighbour query times at the same sizes.
+
+    BBT runs on ``config`` (default: env1) with ``stop="exhaust"`` and a sample budget far
+    above what ``vertices`` needs; it is stopped at the first batch boundary once the graph
+    has ``vertices`` vertices.  ``rows`` holds one entry per batch: ``vertices``, ``edges``,
+    ``belief_nodes`` after its RRG-D part, ``graph_s`` (RRG-D), ``search_s`` (the search
+    rounds that follow) and ``batch_s`` (their sum); ``bins`` medians over ranges of sizes.
+    ``nn`` times, per size ``n`` of the run's own vertex set, ``queries`` random queries of
+    ``NearestNeighbors`` (the KD-tree plus tail) against a vectorised brute-force scan, for
+    ``nearest`` and for ``within`` the RRG radius at ``n`` (microseconds per query, median
+    of ``repeats``); ``mismatches`` counts queries where the two disagree (should be 0).
+    """
+    from bbt.api import settings_from_config
+    from bbt.planners import BBT, Termination
+
+    if vertices < 3:
+        raise ValueError("vertices must be at least 3")
+    config = ENV1 if config is None else config
+    problem, pc = _load(config)
+    settings = settings_from_config(pc)
+    rows: list[dict] = []
+    state: dict = {"end": None, "done": False, "t0": None, "logged": 0}
+    clock = time.perf_counter
+
+    class TimedBBT(BBT):
+        def _new_batch(self, q_next):
+            t0 = clock()
+            if state["t0"] is None:
+                state["t0"] = t0
+            if rows:
+                rows[-1]["search_s"] = t0 - state["end"]
+                rows[-1]["batch_s"] = rows[-1]["graph_s"] + rows[-1]["search_s"]
+            if len(self.graph.states) >= vertices:
+                state["done"] = True
+                return
+            super()._new_batch(q_next)
+            t1 = clock()
+            rows.append({"batch": len(rows) + 1, "vertices": len(self.graph.states),
+                         "edges": len(self.graph.edges), "samples": self.graph.samples,
+                         "graph_s": t1 - t0, "search_s": 0.0, "batch_s": t1 - t0,
+                         "elapsed_s": t1 - state["t0"]})
+            rows[-1]["belief_nodes"] = self.tree.alive_count()
+            if log is not None and len(self.graph.states) >= state["logged"] + 500:
+                state["logged"] = len(self.graph.states)
+                log(f"  {rows[-1]['elapsed_s']:7.1f} s  {len(self.graph.states)} vertices")
+            state["end"] = clock()
+
+        def expand(self, nodes):
+            return [] if state["done"] else super().expand(nodes)
+
+        def should_stop(self):
+            return state["done"] or super().should_stop()
+
+        def _run(self):
+            super()._run()
+            state["run_end"] = clock()
+
+    term = Termination(stop="exhaust", max_samples=max(50 * vertices, 1000))
+    pl = TimedBBT(problem, seed=seed, termination=term, settings=settings)
+    result = pl.solve()
+    if result.interrupted:
+        raise KeyboardInterrupt
+    if rows and not state["done"]:
+        rows[-1]["search_s"] = state["run_end"] - state["end"]
+        rows[-1]["batch_s"] = rows[-1]["graph_s"] + rows[-1]["search_s"]
+    g = pl.graph
+    n = len(g.states)
+    d = max(pl.sampler.dim, 1)
+
+    def radius_of(k: int) -> float:
+        k = max(k, 2)
+        return min(g.gamma * (math.log(k) / k) ** (1.0 / d), g.max_radius)
+
+    nn = _nn_timing(np.array(g.states), settings.metric_weights, problem.sample_low,
+                    problem.sample_high, radius_of, _nn_sizes(n), queries, repeats, seed)
+    graph_s = sum(r["graph_s"] for r in rows)
+    search_s = sum(r["search_s"] for r in rows)
+    return {
+        "config": str(config), "problem": problem.name, "seed": seed,
+        "target_vertices": vertices, "vertices": n, "edges": len(g.edges),
+        "samples": g.samples, "batches": len(rows), "batch_size": settings.batch_size,
+        "belief_nodes": pl.tree.alive_count(), "propagations": pl.stats.propagations,
+        "first_solution_time_s": result.first_solution_time_s,
+        "total_s": graph_s + search_s, "graph_s": graph_s, "search_s": search_s,
+        "rows": rows, "bins": _bins(rows, n), "nn": nn,
+    }
+
+
+def format_scaling(r: dict) -> str:
+    """Markdown tables of :func:`bench_scaling`."""
+    out = [f"BBT on {r['problem']} (seed {r['seed']}, {r['batch_size']} samples per batch): "
+           f"{r['batches']} batches to {r['vertices']} vertices, {r['edges']} edges, "
+           f"{r['belief_nodes']} belief nodes, {r['propagations']} propagations; "
+           f"{r['total_s']:.1f} s in all, {r['graph_s']:.1f} s graph (RRG-D), "
+           f"{r['search_s']:.1f} s search", "",
+           "| vertices | batches | edges at end | belief nodes at end | graph [s/batch] | "
+           "search [s/batch] | batch [s] (median) |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for b in r["bins"]:
+        out.append(f"| {b['vertices_from']}-{b['vertices_to']} | {b['batches']} | "
+                   f"{b['edges_at_end']} | {b['belief_nodes_at_end']} | {b['graph_s']:.3f} | "
+                   f"{b['search_s']:.3f} | {b['batch_s']:.3f} |")
+    out += ["", "nearest-neighbour query time, us per query (median of repeats; "
+            f"{r['nn'][0]['queries']} random queries per size)", "",
+            "| vertices | radius | neighbours | KD nearest | brute nearest | KD within | "
+            "brute within | brute / KD | mismatches |", "|" + "---:|" * 9]
+    for x in r["nn"]:
+        out.append(f"| {x['n']} | {x['radius']:.2f} | {x['mean_neighbors']:.1f} | "
+                   f"{x['kd_nearest_us']:.1f} | {x['brute_nearest_us']:.1f} | "
+                   f"{x['kd_within_us']:.1f} | {x['brute_within_us']:.1f} | "
+                   f"{x['brute_us'] / x['kd_us']:.2f} | {x['mismatches']} |")
+    return "\n".join(out)
+
+
+def plot_scaling(r: dict, filename) -> None:
+    """Two log-log panels: time per batch versus vertices, and NN query time versus size."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(12, 4.8), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    rows = r["rows"]
+    v = np.array([x["vertices"] for x in rows], dtype=float)
+    for key, label, color in (("batch_s", "batch (graph + search)", "k"),
+                              ("graph_s", "graph (RRG-D)", "tab:blue"),
+                              ("search_s", "search rounds", "tab:orange")):
+        y = np.array([x[key] for x in rows], dtype=float)
+        ok = y > 0
+        ax1.scatter(v[ok], y[ok], s=6, alpha=0.35, color=color)
+        w = max(1, len(y) // 25)
+        if len(y) >= w:
+            med = np.array([np.median(y[max(0, i - w):i + w + 1]) for i in range(len(y))])
+            ax1.plot(v[ok], med[ok], color=color, label=f"{label}, running median")
+    ax1.set_xscale("log")
+    ax1.set_yscale("log")
+    ax1.set_xlabel("graph vertices")
+    ax1.set_ylabel(f"seconds per batch ({r['batch_size']} samples)")
+    ax1.set_title(f"BBT on {r['problem']}: time per batch")
+    ax1.grid(True, which="both", alpha=0.3)
+    ax1.legend(fontsize=8)
+    nn = r["nn"]
+    n = [x["n"] for x in nn]
+    for key, label, style in (("kd_nearest_us", "KD-tree nearest", "o-"),
+                              ("kd_within_us", "KD-tree within r(n)", "s-"),
+                              ("brute_nearest_us", "brute-force nearest", "o--"),
+                              ("brute_within_us", "brute-force within r(n)", "s--")):
+        ax2.plot(n, [x[key] for x in nn], style, label=label, ms=4)
+    ax2.set_xscale("log")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("vertices")
+    ax2.set_ylabel("microseconds per query")
+    ax2.set_title("nearest-neighbour queries")
+    ax2.grid(True, which="both", alpha=0.3)
+    ax2.legend(fontsize=8)
+    Path(filename).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(filename, dpi=120)
