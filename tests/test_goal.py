@@ -71,7 +71,7 @@ from bbt.simulate import simulate_plan  # noqa: E402
 WALL = Path(__file__).resolve().parents[1] / "experiments" / "single_integrator_wall.toml"
 
 
-@pytest.mark.parametrize("planner", ["bbt", "rrbt"])
+@pytest.mark.parametrize("planner", ["bbt", "rrbt", "informed"])
 def test_goal_region_forces_detour_to_sensing_strip(planner):
     problem, pc = load_problem(WALL)
     r = plan(problem, pc, planner=planner, seed=0)
