@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Edge", "ConnectFailure", "SteeringError"]
+__all__ = ["Edge", "ConnectFailure", "SteeringError", "weight_matrix"]
 
 
 class SteeringError(ValueError):
@@ -81,3 +81,41 @@ class ConnectFailure:
 
     def __bool__(self) -> bool:
         return False
+
+
+def weight_matrix(value, size: int, name: str, *, definite: bool) -> np.ndarray:
+    """Validate a symmetric cost weight for the backends' ``Q``, ``R``, ``Qf`` options.
+
+    ``None`` gives the identity, a scalar ``s`` gives ``s I``, a length-``size`` vector a
+    diagonal matrix; a matrix must be ``size x size``, finite, symmetric and positive
+    semidefinite (positive definite with ``definite=True``).  Returns a read-only array;
+    raises :class:`SteeringError` naming ``name``.
+    """
+    if value is None:
+        return np.eye(size)
+    try:
+        W = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SteeringError(f"{name} must be numeric") from None
+    if W.ndim == 0:
+        W = float(W) * np.eye(size)
+    elif W.ndim == 1 and W.shape == (size,):
+        W = np.diag(W)
+    if W.shape != (size, size):
+        raise SteeringError(f"{name} must be a scalar, a ({size},) diagonal or a "
+                            f"({size}, {size}) matrix, got shape {W.shape}")
+    if not np.all(np.isfinite(W)):
+        raise SteeringError(f"{name} must be finite")
+    if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12 * max(1.0, float(np.abs(W).max()))):
+        raise SteeringError(f"{name} must be symmetric")
+    W = 0.5 * (W + W.T)
+    eig = np.linalg.eigvalsh(W)
+    scale = max(1.0, float(np.abs(eig).max()))
+    if definite and not eig.min() > 1e-12 * scale:
+        raise SteeringError(f"{name} must be positive definite (smallest eigenvalue "
+                            f"{eig.min():g})")
+    if eig.min() < -1e-12 * scale:
+        raise SteeringError(f"{name} must be positive semidefinite (smallest eigenvalue "
+                            f"{eig.min():g})")
+    W.setflags(write=False)
+    return W

@@ -65,41 +65,13 @@ import numbers
 
 import numpy as np
 
-from steering.base import ConnectFailure, Edge, SteeringError
+from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 
 __all__ = ["CasadiSteering"]
 
 _OK_STATUS = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 
-
-def _weight(value, size: int, name: str, definite: bool) -> np.ndarray:
-    if value is None:
-        return np.eye(size)
-    try:
-        W = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise SteeringError(f"{name} must be numeric") from None
-    if W.ndim == 0:
-        W = float(W) * np.eye(size)
-    elif W.shape == (size,):
-        W = np.diag(W)
-    if W.shape != (size, size):
-        raise SteeringError(f"{name} must be a scalar, a ({size},) diagonal or a "
-                            f"({size}, {size}) matrix, got shape {W.shape}")
-    if not np.all(np.isfinite(W)):
-        raise SteeringError(f"{name} must be finite")
-    if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12):
-        raise SteeringError(f"{name} must be symmetric")
-    W = 0.5 * (W + W.T)
-    eig = np.linalg.eigvalsh(W)
-    scale = max(1.0, float(np.abs(eig).max()))
-    if definite and not eig.min() > 1e-12 * scale:
-        raise SteeringError(f"{name} must be positive definite, eigenvalues {eig}")
-    if eig.min() < -1e-12 * scale:
-        raise SteeringError(f"{name} must be positive semidefinite, eigenvalues {eig}")
-    W.setflags(write=False)
-    return W
 
 
 def _int(value, name: str, low: int) -> int:
@@ -234,9 +206,9 @@ class CasadiSteering:
         self.model = model
         n, m = int(model.n), int(model.m)
         self.n, self.m, self.dt = n, m, float(model.dt)
-        self.Q = _weight(Q, n, "Q", definite=False)
-        self.R = _weight(R, m, "R", definite=True)
-        self.Qf = None if Qf is None else _weight(Qf, n, "Qf", definite=False)
+        self.Q = weight_matrix(Q, n, "Q", definite=False)
+        self.R = weight_matrix(R, m, "R", definite=True)
+        self.Qf = None if Qf is None else weight_matrix(Qf, n, "Qf", definite=False)
         if horizon is not None and T is not None and horizon != T:
             raise SteeringError(f"horizon={horizon!r} and T={T!r} disagree (T is an alias)")
         fixed = horizon if horizon is not None else T

@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bbt.models.dubins import DubinsModel, wrap_angle
-from steering.base import ConnectFailure, Edge, SteeringError
+from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 
 __all__ = ["DubinsPath", "DubinsSteering", "dubins_path", "WORDS"]
@@ -288,31 +288,6 @@ def dubins_path(q0, q1, turning_radius: float) -> DubinsPath:
                       segments=r * np.asarray(best, dtype=float))
 
 
-def _weight(value, size: int, name: str, definite: bool) -> np.ndarray:
-    try:
-        W = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise SteeringError(f"{name} must be numeric") from None
-    if W.ndim == 0:
-        W = float(W) * np.eye(size)
-    elif W.ndim == 1 and W.shape == (size,):
-        W = np.diag(W)
-    if W.shape != (size, size):
-        raise SteeringError(f"{name} must be a scalar, a ({size},) diagonal or a ({size}, "
-                            f"{size}) matrix, got shape {W.shape}")
-    if not np.all(np.isfinite(W)):
-        raise SteeringError(f"{name} must be finite")
-    if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12):
-        raise SteeringError(f"{name} must be symmetric")
-    W = 0.5 * (W + W.T)
-    eig = np.linalg.eigvalsh(W)
-    if definite and eig.min() <= 0:
-        raise SteeringError(f"{name} must be positive definite, eigenvalues {eig}")
-    if not definite and eig.min() < -1e-12 * max(1.0, abs(eig).max()):
-        raise SteeringError(f"{name} must be positive semidefinite, eigenvalues {eig}")
-    W.setflags(write=False)
-    return W
-
 
 class DubinsSteering:
     """Connect backend for the Dubins car: shortest Dubins path + TV-LQR gains.
@@ -367,9 +342,9 @@ class DubinsSteering:
         self.turning_radius = model.turning_radius
         self.dt = model.dt
         self.gains = gains
-        self.Q = _weight(2.0 if Q is None else Q, model.n, "Q", definite=False)
-        self.R = _weight(1.0 if R is None else R, model.m, "R", definite=True)
-        self.Qf = None if Qf is None else _weight(Qf, model.n, "Qf", definite=False)
+        self.Q = weight_matrix(2.0 if Q is None else Q, model.n, "Q", definite=False)
+        self.R = weight_matrix(1.0 if R is None else R, model.m, "R", definite=True)
+        self.Qf = None if Qf is None else weight_matrix(Qf, model.n, "Qf", definite=False)
 
     def __repr__(self) -> str:
         return (f"DubinsSteering(turning_radius={self.turning_radius}, dt={self.dt}, "

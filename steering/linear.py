@@ -41,7 +41,7 @@ import numbers
 
 import numpy as np
 
-from .base import ConnectFailure, Edge, SteeringError
+from .base import ConnectFailure, Edge, SteeringError, weight_matrix
 from .gains import lqr_gain
 
 __all__ = ["ClosedFormLinear", "controllability_index"]
@@ -84,33 +84,6 @@ def _as_int(value, what: str) -> int:
         raise SteeringError(f"{what} must be an int, got {value!r}")
     return int(value)
 
-
-def _weight_matrix(value, size: int, what: str, *, definite: bool) -> np.ndarray:
-    """Validate a symmetric weight: None -> identity, scalar -> scalar * identity."""
-    if value is None:
-        return np.eye(size)
-    try:
-        M = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise SteeringError(f"{what} must be a numeric ({size}, {size}) array") from exc
-    if M.ndim == 0:
-        M = float(M) * np.eye(size)
-    if M.shape != (size, size):
-        raise SteeringError(f"{what} must have shape ({size}, {size}), got {M.shape}")
-    if not np.all(np.isfinite(M)):
-        raise SteeringError(f"{what} must be finite")
-    if not np.allclose(M, M.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(M).max())):
-        raise SteeringError(f"{what} must be symmetric")
-    M = 0.5 * (M + M.T)
-    eig_min = float(np.linalg.eigvalsh(M).min())
-    scale = max(1.0, float(np.abs(M).max()))
-    if definite and not eig_min > 1e-12 * scale:
-        raise SteeringError(f"{what} must be positive definite (smallest eigenvalue {eig_min:g})")
-    if not definite and eig_min < -1e-12 * scale:
-        raise SteeringError(
-            f"{what} must be positive semidefinite (smallest eigenvalue {eig_min:g})"
-        )
-    return M
 
 
 class ClosedFormLinear:
@@ -187,8 +160,8 @@ class ClosedFormLinear:
         n, m = B.shape
         self.model = model
         self.n, self.m, self.dt = n, m, dt
-        self.R = _weight_matrix(R, m, "R", definite=True)
-        self.Q = _weight_matrix(Q, n, "Q", definite=False)
+        self.R = weight_matrix(R, m, "R", definite=True)
+        self.Q = weight_matrix(Q, n, "Q", definite=False)
 
         if isinstance(time_weight, bool) or not isinstance(time_weight, numbers.Real):
             raise SteeringError(f"time_weight must be a real number, got {time_weight!r}")
