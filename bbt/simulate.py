@@ -73,8 +73,6 @@ class SimulationResult:
 
 def _wrap_errors(model, err: np.ndarray) -> np.ndarray:
     ang = getattr(model, "angle_indices", None)
-    if ang is None and getattr(model, "name", "") == "dubins":
-        ang = (2,)
     if ang:
         err = err.copy()
         for i in ang:
@@ -107,6 +105,7 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
     est_err = np.empty((runs, N + 1, n))
     est_err[:, 0] = xerr - xhat
     linear = getattr(model, "is_linear", True)
+    step_dt = not linear and _takes_dt(model)   # per-step durations (short last Dubins step)
     GG = model.G @ model.G.T
     eye = np.eye(ny)
     for k in range(N):
@@ -118,7 +117,7 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
         if linear:
             x = model.step(x, u, w)
         else:
-            x = model.step(x, u, w, dt=path.dts[k]) if _takes_dt(model) else model.step(x, u, w)
+            x = model.step(x, u, w, dt=path.dts[k]) if step_dt else model.step(x, u, w)
         # Kalman filter on the error e = x - x_bar.
         xhat_m = xhat @ A.T + (u - path.controls[k]) @ B.T
         Pm = A @ Pf @ A.T + GG
