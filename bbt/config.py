@@ -7,10 +7,9 @@ See the README for the full format.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -27,18 +26,6 @@ class ConfigError(ValueError):
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-def _finite(v: Any) -> Any:
-    def walk(x):
-        if isinstance(x, list | tuple):
-            for y in x:
-                walk(y)
-        elif isinstance(x, float) and not math.isfinite(x):
-            raise ValueError("NaN or infinite numbers are not allowed")
-
-    walk(v)
-    return v
 
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
