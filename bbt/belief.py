@@ -22,7 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates",
-           "dominance_relations"]
+           "dominance_relations", "pairwise_relations", "ADDED", "DOMINATED", "SKIPPED"]
+
+# status of a candidate in BeliefTree.append_batch
+SKIPPED, DOMINATED, ADDED = 0, 1, 2
 
 
 def loewner_leq(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0, tol: float = 1e-10) -> bool:
@@ -54,28 +57,34 @@ def dominates(a: BeliefNode, b: BeliefNode, epsilon: float = 0.0, tol: float = 1
     return loewner_leq(a.P, b.P, epsilon, tol) and loewner_leq(a.Pt, b.Pt, epsilon, tol)
 
 
-def dominance_relations(costs, Ps, Pts, c, P, Pt, epsilon=0.0, tol=1e-10):
-    """Both dominance relations between one node ``(c, P, Pt)`` and stacked nodes at once.
+def pairwise_relations(c, P, Pt, costs, Ps, Pts, epsilon=0.0, tol=1e-10):
+    """Both dominance relations for aligned stacks of node pairs ``(a_k, b_k)``.
 
-    Returns ``(theirs, ours)``: ``theirs[i]`` when stacked node ``i`` dominates the single
-    node, ``ours[i]`` when the single node dominates node ``i``.  With ``D = P - Ps[i]``,
-    node ``i`` dominates iff ``lambda_min(D) >= -slack`` and is dominated iff
-    ``lambda_max(D) <= slack`` (likewise for ``Pt``), so one batched eigenvalue call on the
-    pairs that pass the cost and diagonal tests decides both.
+    ``c, P, Pt`` describe the nodes ``a_k`` ((k,), (k, n, n), (k, n, n), or broadcastable),
+    ``costs, Ps, Pts`` the nodes ``b_k``.  Returns ``(b_dom_a, a_dom_b)``.  With
+    ``D = P - Ps``, ``b`` dominates ``a`` iff ``lambda_min(D) >= -slack`` and ``a`` dominates
+    ``b`` iff ``lambda_max(D) <= slack`` (likewise for ``Pt``), so one batched eigenvalue call
+    on the pairs that pass the cost and diagonal tests decides both.  The slack is
+    ``epsilon + tol * max|diag|`` of the pair, the cost tolerance ``tol * max(|cost|, 1)``.
     """
-    ctol_t = tol * max(abs(c), 1.0)
-    theirs = costs <= c + ctol_t
+    c = np.asarray(c, dtype=float)
+    costs = np.asarray(costs, dtype=float)
+    theirs = costs <= c + tol * np.maximum(np.abs(c), 1.0)
     ours = c <= costs + tol * np.maximum(np.abs(costs), 1.0)
+    theirs, ours = np.broadcast_arrays(theirs, ours)
+    theirs, ours = theirs.copy(), ours.copy()
     DP = P - Ps
     DT = Pt - Pts
-    dP = np.diagonal(DP, axis1=1, axis2=2)
-    dT = np.diagonal(DT, axis1=1, axis2=2)
-    sP = epsilon + tol * np.maximum(
-        np.maximum(np.abs(np.diagonal(Ps, axis1=1, axis2=2)).max(1), np.abs(np.diag(P)).max()),
-        1e-300)
-    sT = epsilon + tol * np.maximum(
-        np.maximum(np.abs(np.diagonal(Pts, axis1=1, axis2=2)).max(1), np.abs(np.diag(Pt)).max()),
-        1e-300)
+    dP = np.diagonal(DP, axis1=-2, axis2=-1)
+    dT = np.diagonal(DT, axis1=-2, axis2=-1)
+
+    def scale(X):
+        return np.abs(np.diagonal(X, axis1=-2, axis2=-1)).max(-1)
+
+    sP = epsilon + tol * np.maximum(np.maximum(scale(Ps), scale(P)), 1e-300)
+    sT = epsilon + tol * np.maximum(np.maximum(scale(Pts), scale(Pt)), 1e-300)
+    sP = np.broadcast_to(sP, theirs.shape)
+    sT = np.broadcast_to(sT, theirs.shape)
     theirs &= (dP >= -sP[:, None]).all(1) & (dT >= -sT[:, None]).all(1)
     ours &= (dP <= sP[:, None]).all(1) & (dT <= sT[:, None]).all(1)
     idx = np.flatnonzero(theirs | ours)
@@ -87,6 +96,18 @@ def dominance_relations(costs, Ps, Pts, c, P, Pt, epsilon=0.0, tol=1e-10):
         theirs[idx] &= lo_ok
         ours[idx] &= hi_ok
     return theirs, ours
+
+
+def dominance_relations(costs, Ps, Pts, c, P, Pt, epsilon=0.0, tol=1e-10):
+    """Both dominance relations between one node ``(c, P, Pt)`` and stacked nodes at once.
+
+    Returns ``(theirs, ours)``: ``theirs[i]`` when stacked node ``i`` dominates the single
+    node, ``ours[i]`` when the single node dominates node ``i`` (see
+    :func:`pairwise_relations`).
+    """
+    costs = np.asarray(costs, dtype=float)
+    return pairwise_relations(np.full(costs.shape, float(c)), P, Pt, costs, Ps, Pts,
+                              epsilon, tol)
 
 
 @dataclass(eq=False)
@@ -128,23 +149,32 @@ class BeliefTree:
         self.tol = float(tol)
         self.nodes: list[BeliefNode] = []
         self.at_vertex: dict[int, list[int]] = {}
-        self._stacks: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.pruned = 0
+        # cost, P and P~ of every node ever created, indexed by node id (grown by doubling)
+        self._C = np.empty(0)
+        self._Pa = np.empty((0, 0, 0))
+        self._Pta = np.empty((0, 0, 0))
 
-    def _stack(self, vertex: int):
-        """(costs, Ps, Pts) of the alive nodes at ``vertex``, cached until membership changes."""
-        st = self._stacks.get(vertex)
-        if st is None:
-            nodes = [self.nodes[i] for i in self.at_vertex[vertex]]
-            st = (np.array([nd.cost for nd in nodes]), np.stack([nd.P for nd in nodes]),
-                  np.stack([nd.Pt for nd in nodes]))
-            self._stacks[vertex] = st
-        return st
+    def _store(self, node: BeliefNode) -> None:
+        i = node.id
+        if i >= self._C.shape[0]:
+            cap = max(64, 2 * self._C.shape[0])
+            n = node.P.shape[0]
+            C = np.empty(cap)
+            Pa = np.empty((cap, n, n))
+            Pta = np.empty((cap, n, n))
+            if i:
+                C[:i], Pa[:i], Pta[:i] = self._C[:i], self._Pa[:i], self._Pta[:i]
+            self._C, self._Pa, self._Pta = C, Pa, Pta
+        self._C[i] = node.cost
+        self._Pa[i] = node.P
+        self._Pta[i] = node.Pt
 
     # -- construction -------------------------------------------------------------------
     def add_root(self, vertex: int, P: np.ndarray, Pt: np.ndarray) -> BeliefNode:
         node = BeliefNode(id=len(self.nodes), vertex=vertex, P=P, Pt=Pt, cost=0.0)
         self.nodes.append(node)
+        self._store(node)
         self.at_vertex.setdefault(vertex, []).append(node.id)
         return node
 
@@ -157,34 +187,109 @@ class BeliefTree:
         Every existing node the new one dominates is pruned with all its descendants.
         Returns the new node, or None when it was dominated.
         """
-        candidate = BeliefNode(id=-1, vertex=vertex, P=P, Pt=Pt, cost=cost,
-                               parent=parent, edge=edge, max_prob=max_prob)
-        members = self.at_vertex.setdefault(vertex, [])
+        nodes, _ = self.append_batch([vertex], np.asarray(P)[None], np.asarray(Pt)[None],
+                                     [cost], [parent], [edge], [max_prob])
+        return nodes[0]
+
+    def append_batch(self, vertices, Ps, Pts, costs, parents, edges, max_probs=None):
+        """AppendBelief for a sequence of candidates, exactly as if appended one by one.
+
+        Candidate ``i`` is skipped (``status[i] = SKIPPED``) when its parent is no longer
+        alive when its turn comes, rejected (``DOMINATED``) when a node alive at that moment
+        at its vertex dominates it (or when it dominates its own parent's branch away), and
+        added (``ADDED``) otherwise, pruning every node it dominates with its descendants.
+        All dominance tests -- candidates against the nodes already at their vertex, and
+        candidates against earlier candidates at the same vertex -- are evaluated in one
+        vectorised call before the sequential pass, which then only reads booleans.
+
+        Returns ``(nodes, status)``: the new node or None per candidate, and an int array.
+        """
+        k = len(vertices)
+        vertices = [int(v) for v in vertices]
+        costs = np.asarray(costs, dtype=float).reshape(k)
+        Ps = np.asarray(Ps, dtype=float)
+        Pts = np.asarray(Pts, dtype=float)
+        max_probs = np.zeros(k) if max_probs is None else np.asarray(max_probs, dtype=float)
         eps, tol = self.epsilon, self.tol
-        if members:
-            costs, Ps, Pts = self._stack(vertex)
+        # candidate vs the nodes at its vertex now
+        members = [list(self.at_vertex.get(v, ())) for v in vertices]
+        lens = np.fromiter((len(m) for m in members), dtype=np.intp, count=k)
+        mem = np.fromiter((j for m in members for j in m), dtype=np.intp, count=int(lens.sum()))
+        ci = np.repeat(np.arange(k), lens)
+        # candidate vs earlier candidates at the same vertex
+        by_vertex: dict[int, list[int]] = {}
+        ai: list[int] = []
+        bj: list[int] = []
+        for i, v in enumerate(vertices):
+            earlier = by_vertex.setdefault(v, [])
+            ai.extend([i] * len(earlier))
+            bj.extend(earlier)
+            earlier.append(i)
+        ai_a = np.asarray(ai, dtype=np.intp)
+        bj_a = np.asarray(bj, dtype=np.intp)
+        A = np.concatenate([ci, ai_a])
+        if A.size:
+            bc = np.concatenate([self._C[mem], costs[bj_a]])
+            bP = np.concatenate([self._Pa[mem], Ps[bj_a]])
+            bPt = np.concatenate([self._Pta[mem], Pts[bj_a]])
             if self.order == "cost":
                 # Ablation: a total order on cost alone, one node per vertex (what planners
                 # without the partial order of beliefs do).
-                theirs = costs <= cost + tol * max(abs(cost), 1.0)
-                ours = ~theirs
+                b_dom = bc <= costs[A] + tol * np.maximum(np.abs(costs[A]), 1.0)
+                a_dom = ~b_dom
             else:
-                theirs, ours = dominance_relations(costs, Ps, Pts, cost, P, Pt, eps, tol)
-            if theirs.any():
-                return None
-            for nid in [members[j] for j in np.flatnonzero(ours)]:
-                if self.nodes[nid].alive:
-                    self.prune(nid)
-            if not self.nodes[parent].alive:
+                b_dom, a_dom = pairwise_relations(costs[A], Ps[A], Pts[A], bc, bP, bPt,
+                                                  eps, tol)
+        else:
+            b_dom = a_dom = np.zeros(0, dtype=bool)
+        m = ci.size
+        dom_by_mem = [[] for _ in range(k)]
+        doms_mem = [[] for _ in range(k)]
+        dom_by_cand = [[] for _ in range(k)]
+        doms_cand = [[] for _ in range(k)]
+        for p in np.flatnonzero(b_dom[:m]).tolist():
+            dom_by_mem[ci[p]].append(int(mem[p]))
+        for p in np.flatnonzero(a_dom[:m]).tolist():
+            doms_mem[ci[p]].append(int(mem[p]))
+        for p in np.flatnonzero(b_dom[m:]).tolist():
+            dom_by_cand[ai[p]].append(bj[p])
+        for p in np.flatnonzero(a_dom[m:]).tolist():
+            doms_cand[ai[p]].append(bj[p])
+
+        nodes = self.nodes
+        out: list[BeliefNode | None] = [None] * k
+        status = np.zeros(k, dtype=np.int8)
+        for i in range(k):
+            parent = int(parents[i])
+            if not nodes[parent].alive:
+                status[i] = SKIPPED
+                continue
+            if any(nodes[j].alive for j in dom_by_mem[i]) or any(
+                    out[j] is not None and out[j].alive for j in dom_by_cand[i]):
+                status[i] = DOMINATED
+                continue
+            for j in doms_mem[i]:
+                if nodes[j].alive:
+                    self.prune(j)
+            for j in doms_cand[i]:
+                if out[j] is not None and out[j].alive:
+                    self.prune(out[j].id)
+            if not nodes[parent].alive:
                 # The new node dominated one of its own ancestors (possible on a zero-cost
                 # cycle) and so pruned the branch it hangs from: it goes with it.
-                return None
-        candidate.id = len(self.nodes)
-        self.nodes.append(candidate)
-        members.append(candidate.id)
-        self._stacks.pop(vertex, None)
-        self.nodes[parent].children.append(candidate.id)
-        return candidate
+                status[i] = DOMINATED
+                continue
+            v = vertices[i]
+            node = BeliefNode(id=len(nodes), vertex=v, P=Ps[i], Pt=Pts[i],
+                              cost=float(costs[i]), parent=parent, edge=int(edges[i]),
+                              max_prob=float(max_probs[i]))
+            nodes.append(node)
+            self._store(node)
+            self.at_vertex.setdefault(v, []).append(node.id)
+            nodes[parent].children.append(node.id)
+            out[i] = node
+            status[i] = ADDED
+        return out, status
 
     def prune(self, node_id: int) -> int:
         """Remove a node and all its descendants from the tree; returns how many."""
@@ -198,7 +303,6 @@ class BeliefTree:
             node.alive = False
             node.pruned_at = len(self.nodes)
             self.at_vertex[node.vertex].remove(nid)
-            self._stacks.pop(node.vertex, None)
             count += 1
             stack.extend(node.children)
         self.pruned += count

@@ -175,7 +175,8 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
     one call.  On these steps, in the same run (``repeats`` interleaved repetitions, median):
 
     * Monte Carlo in planner mode (``decide=True``: clearance skip, radial bound, then the
-      remaining steps tested point by point),
+      samples of the remaining steps that lie outside the clearance radius tested point by
+      point),
     * Monte Carlo full estimate (``decide=False``: clearance skip, all other steps tested),
     * the Gaussian bound (every step).
 
@@ -223,9 +224,13 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
         del env.in_collision
     if not np.array_equal(p_dec < mc.delta, p_est < mc.delta):
         raise RuntimeError("Monte Carlo planner mode and full estimate decide differently")
-    skipped = int(np.count_nonzero(mc.skip_mask(covs, clear)))
-    tested_dec = pts_dec // mc.samples
-    tested_est = pts_est // mc.samples
+    from bbt.chance import chol2
+
+    skip = mc.skip_mask(covs, clear)
+    skipped = int(np.count_nonzero(skip))
+    bound = mc._radial_bound(*chol2(covs), clear)
+    tested_est = int(np.count_nonzero(~skip))
+    tested_dec = int(np.count_nonzero(~skip & (bound >= mc.delta * mc.samples)))
 
     t_dec, t_est, t_gb = [], [], []
     clock = time.perf_counter

@@ -179,8 +179,13 @@ class MonteCarloChance:
         z = np.random.default_rng(seed).standard_normal((self.samples, 2))
         z.setflags(write=False)
         self.z = z
-        self.radius = float(np.sqrt(np.max(np.einsum("ij,ij->i", z, z))))
-        self._norms = np.sort(np.sqrt(np.einsum("ij,ij->i", z, z)))
+        norms = np.sqrt(np.einsum("ij,ij->i", z, z))
+        self.radius = float(norms.max())
+        order = np.argsort(norms, kind="stable")
+        self._norms = norms[order]
+        # The sample sorted by norm: the samples that can collide at a step are a tail of it.
+        self._z0 = np.ascontiguousarray(z[order, 0])
+        self._z1 = np.ascontiguousarray(z[order, 1])
 
     def __repr__(self) -> str:
         return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
@@ -200,10 +205,10 @@ class MonteCarloChance:
         reach = self.radius * np.sqrt(lam) * (1.0 + 1e-9)
         return clearance > reach + 4.0 * self.environment.tolerance
 
-    def _radial_bound(self, l11, l21, l22, clearance) -> np.ndarray:
-        """Upper bound on the number of samples in collision: a sample ``mu + L z`` can only
-        collide if ``||L z|| >= clearance``, hence ``||z|| >= clearance / sqrt(lambda_max)``;
-        the count of such ``z`` comes from the sorted sample norms."""
+    def _tail_start(self, l11, l21, l22, clearance) -> np.ndarray:
+        """Index into the norm-sorted sample from which samples can collide: a sample
+        ``mu + L z`` can only collide if ``||L z|| >= clearance``, hence
+        ``||z|| >= clearance / sqrt(lambda_max)``."""
         a = l11 * l11
         b = l11 * l21
         c = l21 * l21 + l22 * l22
@@ -211,7 +216,12 @@ class MonteCarloChance:
         with np.errstate(divide="ignore", invalid="ignore"):
             d = (clearance - 4.0 * self.environment.tolerance) / (np.sqrt(lam) * (1.0 + 1e-9))
         d = np.where(np.isnan(d), 0.0, d)
-        return self.samples - np.searchsorted(self._norms, d, side="left")
+        return np.searchsorted(self._norms, d, side="left")
+
+    def _radial_bound(self, l11, l21, l22, clearance) -> np.ndarray:
+        """Upper bound on the number of samples in collision (the samples outside the
+        radius of :meth:`_tail_start`)."""
+        return self.samples - self._tail_start(l11, l21, l22, clearance)
 
     def probabilities(
         self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None,
@@ -243,23 +253,36 @@ class MonteCarloChance:
         if S == 0:
             return prob
         l11, l21, l22 = chol2(sig)
-        todo = np.arange(S) if clr is None else np.flatnonzero(~self._skip(l11, l21, l22, clr))
-        if todo.size and decide and clr is not None:
-            bound = self._radial_bound(l11[todo], l21[todo], l22[todo], clr[todo])
-            sure = bound < self.delta * self.samples
-            prob[todo[sure]] = bound[sure] / self.samples
-            todo = todo[~sure]
+        N = self.samples
+        if clr is None:
+            todo = np.arange(S)
+            start = np.zeros(S, dtype=np.intp)
+        else:
+            todo = np.flatnonzero(~self._skip(l11, l21, l22, clr))
+            start = self._tail_start(l11[todo], l21[todo], l22[todo], clr[todo])
+            if todo.size and decide:
+                sure = N - start < self.delta * N
+                prob[todo[sure]] = (N - start[sure]) / N
+                todo, start = todo[~sure], start[~sure]
         if todo.size == 0:
             return prob
-        # L^T per step, so that points = z @ L^T + mu, one batched matmul: (T, N, 2).
-        lt = np.zeros((todo.size, 2, 2))
-        lt[:, 0, 0] = l11[todo]
-        lt[:, 0, 1] = l21[todo]
-        lt[:, 1, 1] = l22[todo]
-        pts = np.matmul(self.z, lt)
-        pts += mu[todo, None, :]
+        # Only the samples of norm >= clearance / sqrt(lambda_max) can collide; they are the
+        # tail [start, N) of the norm-sorted sample.  All tails of all steps are tested in one
+        # flat call: points = mu + L z with L lower triangular.
+        counts = N - start
+        total = int(counts.sum())
+        if total == 0:
+            return prob
+        step = np.repeat(np.arange(todo.size), counts)
+        offsets = np.cumsum(counts) - counts
+        zi = np.arange(total) - np.repeat(offsets - start, counts)
+        z0, z1 = self._z0[zi], self._z1[zi]
+        t = todo[step]
+        pts = np.empty((total, 2))
+        pts[:, 0] = mu[t, 0] + l11[t] * z0
+        pts[:, 1] = mu[t, 1] + (l21[t] * z0 + l22[t] * z1)
         hits = self.environment.in_collision(pts)
-        prob[todo] = np.count_nonzero(hits, axis=1) / self.samples
+        prob[todo] = np.bincount(step[hits], minlength=todo.size) / N
         return prob
 
     def satisfied(

@@ -251,3 +251,55 @@ def test_node_dominating_its_own_ancestor_leaves_no_alive_orphan():
     c = tree.append(1, np.eye(2), np.eye(2), 1.0, parent=b.id, edge=2)       # back at vertex 1
     assert not a.alive and not b.alive
     assert c is None or all(n.alive for n in tree.path_to(c.id))
+
+
+batch_op = st.tuples(
+    st.integers(0, 2),          # vertex
+    st.integers(0, 10**6),      # parent choice (among nodes alive when the batch starts)
+    st.integers(0, 3),          # cost increment (0: zero-cost edges make cycles bite)
+    factor,
+    factor,
+)
+
+
+@pytest.mark.parametrize("epsilon", [0.0, 0.5])
+@pytest.mark.parametrize("order", ["partial", "cost"])
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(batches=st.lists(st.lists(batch_op, min_size=1, max_size=12), min_size=1, max_size=6))
+def test_append_batch_equals_appending_one_by_one(epsilon, order, batches):
+    """append_batch decides every candidate exactly as sequential appends would (a
+    candidate whose parent died earlier in the batch is skipped), whatever the batch split."""
+    from bbt.belief import ADDED, DOMINATED, SKIPPED
+
+    seq = BeliefTree(epsilon=epsilon, order=order)
+    bat = BeliefTree(epsilon=epsilon, order=order)
+    for t in (seq, bat):
+        t.add_root(0, np.eye(N), np.eye(N))
+    for batch in batches:
+        alive = [nd.id for nd in seq.nodes if nd.alive]
+        assert alive == [nd.id for nd in bat.nodes if nd.alive]
+        if not alive:       # a zero-cost candidate dominated the root away
+            break
+        cands = []
+        for v, pchoice, inc, fP, fPt in batch:
+            parent = alive[pchoice % len(alive)]
+            cands.append((v, psd_from(fP), psd_from(fPt), seq.nodes[parent].cost + inc, parent))
+        expected = []
+        for v, P, Pt, c, parent in cands:
+            if not seq.nodes[parent].alive:
+                expected.append(SKIPPED)
+                continue
+            node = seq.append(v, P, Pt, c, parent=parent, edge=3)
+            expected.append(ADDED if node is not None else DOMINATED)
+        nodes, status = bat.append_batch(
+            [c[0] for c in cands], np.stack([c[1] for c in cands]),
+            np.stack([c[2] for c in cands]), [c[3] for c in cands], [c[4] for c in cands],
+            [3] * len(cands))
+        assert status.tolist() == expected
+        assert [n is not None for n in nodes] == [s == ADDED for s in expected]
+        assert len(seq.nodes) == len(bat.nodes)
+        for a, b in zip(seq.nodes, bat.nodes, strict=True):
+            assert (a.id, a.vertex, a.parent, a.alive, a.cost) == (b.id, b.vertex, b.parent,
+                                                                  b.alive, b.cost)
+            assert np.array_equal(a.P, b.P) and np.array_equal(a.Pt, b.Pt)
+        assert seq.pruned == bat.pruned

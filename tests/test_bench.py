@@ -55,7 +55,9 @@ def test_chance_keys_and_figures(chance):
     assert (chance["mc_steps_skipped"] + chance["mc_steps_bounded"]
             + chance["mc_steps_tested"]) == S
     assert chance["mc_steps_tested"] <= chance["mc_estimate_steps_tested"] <= S
-    assert chance["mc_points_tested"] == chance["mc_steps_tested"] * chance["mc_samples"]
+    # only the samples outside each step's clearance radius are tested
+    assert chance["mc_points_tested"] <= chance["mc_steps_tested"] * chance["mc_samples"]
+    assert chance["mc_estimate_points_tested"] >= chance["mc_points_tested"]
     assert chance["mc_points_tested"] > 0
     assert chance["mc_steps_over_delta"] <= S and chance["gb_steps_over_delta"] <= S
 

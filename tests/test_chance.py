@@ -367,3 +367,24 @@ def test_decide_mode_gives_the_same_decisions_and_upper_bounds():
         assert np.all(fast >= exact)
         changed = fast != exact
         assert changed.any() and np.all(fast[changed] < delta)
+
+
+def test_monte_carlo_tail_evaluation_matches_testing_every_sample(env):
+    """Only the norm-sorted tail of the sample is tested; a plain per-step count over the
+    whole sample (in its original order) must give the same estimates."""
+    from bbt.chance import chol2
+
+    rng = np.random.default_rng(11)
+    means, covs = trajectory(rng, 400)
+    mc = MonteCarloChance(env, 0.05, samples=300, seed=5)
+    clr = env.clearance(means)
+    l11, l21, l22 = chol2(covs)
+    expected = np.empty(len(means))
+    for s in range(len(means)):
+        L = np.array([[l11[s], 0.0], [l21[s], l22[s]]])
+        pts = means[s] + mc.z @ L.T
+        expected[s] = env.in_collision(pts).sum() / mc.samples
+    got = mc.probabilities(means, covs, clr)
+    assert np.abs(got - expected).max() <= 1.0 / mc.samples  # round-off at a boundary only
+    assert (got == expected).mean() > 0.99
+    assert (expected > 0).sum() > 30

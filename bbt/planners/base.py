@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bbt.belief import BeliefNode, BeliefTree
+from bbt.belief import DOMINATED, BeliefNode, BeliefTree
 from bbt.graph import Graph, Sampler
 from bbt.propagation import REASONS, Propagator
 
@@ -204,21 +204,22 @@ class BeliefPlanner:
                                   np.stack([nd.Pt for nd, _ in part]), edges)
             self.stats.propagations += len(part)
             self.stats.steps += res.steps
-            for i, (nd, eid) in enumerate(part):
-                if not res.ok[i]:
-                    self.stats.rejected[REASONS[int(res.reason[i])]] += 1
-                    continue
-                if not nd.alive:
-                    continue
-                ge = self.graph.edges[eid]
-                new = self.tree.append(ge.target, res.P[i], res.Pt[i], nd.cost + res.cost[i],
-                                       parent=nd.id, edge=eid, max_prob=float(res.max_prob[i]))
-                if new is None:
-                    self.stats.rejected["dominated"] += 1
-                    continue
-                added.append(new)
-                if ge.target == self.v_goal:
-                    self._consider_solution(new)
+            ok = np.flatnonzero(res.ok)
+            for i in np.flatnonzero(~res.ok).tolist():
+                self.stats.rejected[REASONS[int(res.reason[i])]] += 1
+            if ok.size:
+                ges = [self.graph.edges[part[i][1]] for i in ok.tolist()]
+                srcs = [part[i][0] for i in ok.tolist()]
+                new_nodes, status = self.tree.append_batch(
+                    [ge.target for ge in ges], res.P[ok], res.Pt[ok],
+                    np.array([nd.cost for nd in srcs]) + res.cost[ok],
+                    [nd.id for nd in srcs], [ge.id for ge in ges], res.max_prob[ok])
+                self.stats.rejected["dominated"] += int(np.count_nonzero(status == DOMINATED))
+                for new in new_nodes:
+                    if new is not None:
+                        added.append(new)
+                        if new.vertex == self.v_goal:
+                            self._consider_solution(new)
             if self.out_of_time() or self.interrupted:
                 break
         self.stats.expansions += sum(1 for nd in nodes if nd.alive)
