@@ -69,18 +69,32 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     """Covariance-recursion throughput: batched engine versus the per-pair reference loop.
 
     Both run the same recursion on the same (node, edge) pairs, without the chance check.
-    Returns steps per second for each and their ratio (best of ``repeats``).
+    Returns steps per second for each and their ratio (best of ``repeats``); with Numba the
+    batched engine runs the compiled kernel, and the NumPy batched path is timed as well
+    (``numpy_batched_steps_per_s``).
     """
+    from bbt import _kernels
     from bbt.propagation import Propagator, propagate_batch, propagate_reference
 
     loop_pairs = min(loop_pairs, pairs)
     m, P0, Pt0, edges = _edges(pairs, steps, seed)
     prop = Propagator(m, np.eye(2), _NoChance())
-    best_b = np.inf
+    compiled = _kernels.ENABLED
+    kernel = _kernels.propagate_time_invariant
+    best_b = best_np = np.inf
+    res_np = None
     for _ in range(repeats):
         t = time.perf_counter()
         res = propagate_batch(prop, P0, Pt0, edges)
         best_b = min(best_b, time.perf_counter() - t)
+        if compiled:   # the NumPy batched path on the same pairs
+            _kernels.propagate_time_invariant = lambda *a, **k: None
+            try:
+                t = time.perf_counter()
+                res_np = propagate_batch(prop, P0, Pt0, edges)
+                best_np = min(best_np, time.perf_counter() - t)
+            finally:
+                _kernels.propagate_time_invariant = kernel
     best_l = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
@@ -90,9 +104,13 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     ref = propagate_reference(prop, P0[0], Pt0[0], edges[0])
     if not np.allclose(ref.P[-1], res.P[0], rtol=1e-9, atol=1e-12):
         raise RuntimeError("batched and reference propagation disagree")
+    if res_np is not None and not np.allclose(res_np.P, res.P, rtol=1e-9, atol=1e-12):
+        raise RuntimeError("compiled and NumPy batched propagation disagree")
     batched = pairs * steps / best_b
     loop = loop_pairs * steps / best_l
-    return {"pairs": pairs, "steps_per_pair": steps, "batched_steps_per_s": batched,
+    numpy_batched = pairs * steps / best_np if res_np is not None else None
+    return {"pairs": pairs, "steps_per_pair": steps, "compiled": bool(compiled),
+            "batched_steps_per_s": batched, "numpy_batched_steps_per_s": numpy_batched,
             "loop_steps_per_s": loop, "speedup": batched / loop}
 
 
@@ -180,8 +198,9 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
     * Monte Carlo full estimate (``decide=False``: clearance skip, all other steps tested),
     * the Gaussian bound (every step).
 
-    The Monte Carlo counts are measured, not inferred: the points handed to
-    ``Environment.in_collision`` are counted in an extra untimed call.  Throughputs are
+    The Monte Carlo counts are measured, not inferred: ``MonteCarloChance.points_tested``
+    over an extra untimed call (planner mode stops counting a step at ``ceil(delta N)``
+    hits).  Throughputs are
     steps per second over *all* steps, and for Monte Carlo also tested points per second
     (points actually tested only).  The keys are those of the returned dict (see the code);
     ``gb_over_mc_planner`` is the ratio of the steps-per-second figures.
@@ -206,22 +225,13 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
                           seed=problem.chance_seed)
     gb = GaussianBoundChance(env, problem.delta)
 
-    # Counts: points actually handed to the collision test (one untimed call each).
-    counted = [0]
-    in_collision = env.in_collision
-
-    def counting(points):
-        counted[0] += int(np.prod(np.shape(points)[:-1]))
-        return in_collision(points)
-
-    env.in_collision = counting
-    try:
-        p_dec = mc.probabilities(means, covs, clear, decide=True)
-        pts_dec, counted[0] = counted[0], 0
-        p_est = mc.probabilities(means, covs, clear)
-        pts_est = counted[0]
-    finally:
-        del env.in_collision
+    # Counts: sample points actually tested for collision (one untimed call each).
+    before = mc.points_tested
+    p_dec = mc.probabilities(means, covs, clear, decide=True)
+    pts_dec = mc.points_tested - before
+    before = mc.points_tested
+    p_est = mc.probabilities(means, covs, clear)
+    pts_est = mc.points_tested - before
     if not np.array_equal(p_dec < mc.delta, p_est < mc.delta):
         raise RuntimeError("Monte Carlo planner mode and full estimate decide differently")
     from bbt.chance import chol2
@@ -232,12 +242,24 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
     tested_est = int(np.count_nonzero(~skip))
     tested_dec = int(np.count_nonzero(~skip & (bound >= mc.delta * mc.samples)))
 
-    t_dec, t_est, t_gb = [], [], []
+    from bbt import _kernels
+
+    compiled = _kernels.mc_tail_counts is not None and _kernels.ENABLED
+    kernel = _kernels.mc_tail_counts
+    t_dec, t_est, t_gb, t_np = [], [], [], []
     clock = time.perf_counter
     for _ in range(repeats):
         t = clock()
         mc.probabilities(means, covs, clear, decide=True)
         t_dec.append(clock() - t)
+        if compiled:   # the NumPy twin of the compiled kernel, same inputs
+            _kernels.mc_tail_counts = lambda *a, **k: None
+            try:
+                t = clock()
+                mc.probabilities(means, covs, clear, decide=True)
+                t_np.append(clock() - t)
+            finally:
+                _kernels.mc_tail_counts = kernel
         t = clock()
         mc.probabilities(means, covs, clear)
         t_est.append(clock() - t)
@@ -245,7 +267,11 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
         p_gb = gb.probabilities(means, covs, clear)
         t_gb.append(clock() - t)
     s_dec, s_est, s_gb = (float(np.median(t)) for t in (t_dec, t_est, t_gb))
+    s_np = float(np.median(t_np)) if t_np else None
     return {
+        "mc_compiled": bool(compiled),
+        "mc_planner_numpy_s": s_np,
+        "mc_compiled_over_numpy": None if s_np is None else s_np / s_dec,
         "config": str(config), "problem": problem.name, "seed": seed, "repeats": repeats,
         "pairs": int(len(take)), "pairs_available": len(edges), "steps": S,
         "delta": mc.delta, "mc_samples": mc.samples,
@@ -285,12 +311,19 @@ def format_chance(r: dict) -> str:
         f"{r['mc_estimate_points_tested']:,} | {r['mc_estimate_s']:.4f} | "
         f"{r['mc_estimate_steps_per_s']:,.0f} | {r['mc_estimate_points_per_s']:,.0f} | "
         f"{r['mc_steps_over_delta']} |",
+        *([f"| Monte Carlo, planner mode, NumPy path | {S} | {r['mc_steps_skipped']} | "
+           f"{r['mc_steps_bounded']} | {r['mc_steps_tested']} | - | "
+           f"{r['mc_planner_numpy_s']:.4f} | {S / r['mc_planner_numpy_s']:,.0f} | - | "
+           f"{r['mc_steps_over_delta']} |"] if r.get("mc_planner_numpy_s") else []),
         f"| Gaussian bound | {S} | - | - | {S} | - | {r['gb_s']:.4f} | "
         f"{r['gb_steps_per_s']:,.0f} | - | {r['gb_steps_over_delta']} |",
         "",
         f"Gaussian bound / Monte Carlo (planner mode), steps per second: "
-        f"{r['gb_over_mc_planner']:.1f}x",
+        f"{r['gb_over_mc_planner']:.2f}x",
     ]
+    if r.get("mc_compiled_over_numpy"):
+        lines.append(f"Monte Carlo planner mode, compiled kernel / NumPy path: "
+                     f"{r['mc_compiled_over_numpy']:.1f}x")
     return "\n".join(lines)
 
 

@@ -28,6 +28,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.special import ndtr
 
+from bbt import _kernels
 from bbt.environment import Environment
 
 __all__ = [
@@ -183,6 +184,7 @@ class MonteCarloChance:
         self.radius = float(norms.max())
         order = np.argsort(norms, kind="stable")
         self._norms = norms[order]
+        self.points_tested = 0    # running count of sample points tested for collision
         # The sample sorted by norm: the samples that can collide at a step are a tail of it.
         self._z0 = np.ascontiguousarray(z[order, 0])
         self._z1 = np.ascontiguousarray(z[order, 1])
@@ -231,8 +233,10 @@ class MonteCarloChance:
 
         With ``decide=True`` (used by the planner, which only needs ``< delta``), steps whose
         radial bound on the number of colliding samples already gives an estimate below
-        ``delta`` are not tested: they get that bound, an upper bound of the estimate, so
-        ``p < delta`` decides exactly as the full evaluation would.
+        ``delta`` are not tested: they get that bound, an upper bound of the estimate; and
+        counting stops at ``ceil(delta N)`` hits, so a step at or above ``delta`` gets
+        ``ceil(delta N) / N``, a lower bound of the estimate that is still ``>= delta``.
+        Either way ``p < delta`` decides exactly as the full evaluation would.
 
         Parameters
         ----------
@@ -267,10 +271,24 @@ class MonteCarloChance:
         if todo.size == 0:
             return prob
         # Only the samples of norm >= clearance / sqrt(lambda_max) can collide; they are the
-        # tail [start, N) of the norm-sorted sample.  All tails of all steps are tested in one
-        # flat call: points = mu + L z with L lower triangular.
+        # tail [start, N) of the norm-sorted sample.  The compiled kernel tests each tail
+        # point by point (in planner mode it stops counting at ceil(delta N) hits, which
+        # already decides P >= delta); otherwise all tails of all steps are tested in one
+        # flat NumPy call.  Points are mu + L z with L lower triangular.
+        if decide:
+            limit = np.full(todo.size, max(int(np.ceil(self.delta * N)), 1))
+        else:
+            limit = np.full(todo.size, N + 1)
+        res = _kernels.mc_tail_counts(self.environment, mu[todo], l11[todo], l21[todo],
+                                      l22[todo], start, limit, self._z0, self._z1)
+        if res is not None:
+            hits, tested = res
+            self.points_tested += int(tested.sum())
+            prob[todo] = hits / N
+            return prob
         counts = N - start
         total = int(counts.sum())
+        self.points_tested += total
         if total == 0:
             return prob
         step = np.repeat(np.arange(todo.size), counts)
@@ -282,7 +300,7 @@ class MonteCarloChance:
         pts[:, 0] = mu[t, 0] + l11[t] * z0
         pts[:, 1] = mu[t, 1] + (l21[t] * z0 + l22[t] * z1)
         hits = self.environment.in_collision(pts)
-        prob[todo] = np.bincount(step[hits], minlength=todo.size) / N
+        prob[todo] = np.minimum(np.bincount(step[hits], minlength=todo.size), limit) / N
         return prob
 
     def satisfied(

@@ -316,9 +316,16 @@ def _run_bench(args) -> int:
         print(f"covariance propagation, 4x4 double integrator, {r['pairs']} pairs x "
               f"{r['steps_per_pair']} steps (OPENBLAS_NUM_THREADS="
               f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})")
-        print(f"  batched engine   {r['batched_steps_per_s']:12,.0f} steps/s")
-        print(f"  per-pair loop    {r['loop_steps_per_s']:12,.0f} steps/s")
-        print(f"  ratio            {r['speedup']:12.1f}x")
+        kind = "compiled kernel" if r["compiled"] else "NumPy"
+        rows = [(f"batched engine ({kind})", f"{r['batched_steps_per_s']:12,.0f} steps/s")]
+        if r.get("numpy_batched_steps_per_s"):
+            rows.append(("NumPy batched path", f"{r['numpy_batched_steps_per_s']:12,.0f} steps/s"))
+            rows.append(("engine / NumPy batched",
+                         f"{r['batched_steps_per_s'] / r['numpy_batched_steps_per_s']:12.1f}x"))
+        rows.append(("per-pair loop", f"{r['loop_steps_per_s']:12,.0f} steps/s"))
+        rows.append(("engine / loop", f"{r['speedup']:12.1f}x"))
+        for label, value in rows:
+            print(f"  {label:<34}{value}")
     if args.json is not None:
         _atomic_write(args.json, json.dumps(r, indent=1))
     return EXIT_SOLVED

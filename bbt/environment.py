@@ -379,6 +379,58 @@ class Environment:
             return not bool(shapely.intersects_xy(self._union, p[0, 0], p[0, 1]))
         return not bool(self._union.intersects(LineString(p)))
 
+    def paths_free(self, polylines) -> np.ndarray:
+        """:meth:`path_free` for many polylines in vectorised calls.
+
+        Parameters
+        ----------
+        polylines : sequence of (K_i, 2) array_like, each ``K_i >= 1``
+
+        Returns
+        -------
+        (len(polylines),) bool ndarray
+        """
+        lines = [np.asarray(p, dtype=float) for p in polylines]
+        out = np.zeros(len(lines), dtype=bool)
+        if not lines:
+            return out
+        for p in lines:
+            if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
+                raise ValueError(f"points must have shape (K >= 1, 2), got {p.shape}")
+        lens = np.array([p.shape[0] for p in lines])
+        first = np.cumsum(lens) - lens
+        P = np.concatenate(lines)
+        g = np.repeat(np.arange(len(lines)), lens)
+        x, y = P[:, 0], P[:, 1]
+        with np.errstate(invalid="ignore"):
+            inside = (np.isfinite(P).all(axis=1) & (x > self._xmin) & (x < self._xmax)
+                      & (y > self._ymin) & (y < self._ymax))
+        ok = np.logical_and.reduceat(inside, first)
+        if self._union is None:
+            return ok
+        cand = np.flatnonzero(ok)
+        if cand.size == 0:
+            return ok
+        sel = ok[g]
+        P, g = P[sel], g[sel]
+        # Remove consecutive duplicates within each polyline; a lone point is a point.
+        keep = np.ones(P.shape[0], dtype=bool)
+        keep[1:] = (g[1:] != g[:-1]) | np.any(P[1:] != P[:-1], axis=1)
+        P, g = P[keep], g[keep]
+        counts = np.bincount(g, minlength=len(lines))[cand]
+        single = cand[counts == 1]
+        multi = cand[counts > 1]
+        hit = np.zeros(len(lines), dtype=bool)
+        if single.size:
+            m = np.isin(g, single)
+            hit[g[m]] = shapely.intersects_xy(self._union, P[m, 0], P[m, 1])
+        if multi.size:
+            m = np.isin(g, multi)
+            ids, dense = np.unique(g[m], return_inverse=True)
+            geoms = shapely.linestrings(P[m], indices=dense)
+            hit[ids] = shapely.intersects(self._union, geoms)
+        return ok & ~hit
+
     def clearance(self, points: np.ndarray) -> np.ndarray:
         """Euclidean distance from each point to the collision set.
 

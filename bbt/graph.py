@@ -108,35 +108,58 @@ class Graph:
 
     def steer(self, xa: np.ndarray, xb: np.ndarray):
         """Connect + ObstacleFree; returns (Edge, EdgeData) or None (failure counted)."""
-        self.connect_calls += 1
-        try:
-            edge = self.steering.connect(xa, xb)
-        except Exception as exc:  # a backend bug must not crash planning; count it
-            self.failures[f"steering_error:{type(exc).__name__}"] += 1
-            return None
-        if not edge:
-            self.failures[f"connect:{edge.reason}"] += 1
-            return None
-        pos = np.ascontiguousarray(edge.states[:, self.pos])
-        if not np.isfinite(edge.states).all():
-            self.failures["connect:non_finite"] += 1
-            return None
-        if not self.env.path_free(pos):
-            self.failures["obstacle"] += 1
-            return None
-        std = self.env.sensing_std(pos)
-        gains = np.asarray(edge.gains)
-        ti = edge.A is None and edge.B is None and "time_invariant_gains" in getattr(
-            self.steering, "capabilities", ()
-        )
-        data = EdgeData(
-            T=edge.steps, pos=pos, clearance=self.env.clearance(pos), noise_var=std * std,
-            cost=float(edge.cost), K=gains[0] if ti else gains,
-            A=edge.A, B=edge.B, G=edge.G, time_invariant=ti,
-            depth=self.env.sensing_depth(pos),
-            out_var=float(self.env.default_noise_std) ** 2,
-        )
-        return edge, data
+        return self.steer_many([(xa, xb)])[0]
+
+    def steer_many(self, pairs):
+        """:meth:`steer` for several (x_a, x_b) pairs: Connect is called pair by pair, the
+        environment queries (ObstacleFree, clearance, sensing noise) run once over all the
+        nominal paths.  Returns one (Edge, EdgeData) or None per pair."""
+        out = [None] * len(pairs)
+        edges, idx = [], []
+        for i, (xa, xb) in enumerate(pairs):
+            self.connect_calls += 1
+            try:
+                edge = self.steering.connect(xa, xb)
+            except Exception as exc:  # a backend bug must not crash planning; count it
+                self.failures[f"steering_error:{type(exc).__name__}"] += 1
+                continue
+            if not edge:
+                self.failures[f"connect:{edge.reason}"] += 1
+                continue
+            if not np.isfinite(edge.states).all():
+                self.failures["connect:non_finite"] += 1
+                continue
+            edges.append(edge)
+            idx.append(i)
+        if not edges:
+            return out
+        pos = [np.ascontiguousarray(e.states[:, self.pos]) for e in edges]
+        free = self.env.paths_free(pos)
+        blocked = int(np.count_nonzero(~free))
+        if blocked:
+            self.failures["obstacle"] += blocked
+        keep = np.flatnonzero(free).tolist()
+        if not keep:
+            return out
+        P = np.concatenate([pos[k] for k in keep])
+        splits = np.cumsum([pos[k].shape[0] for k in keep])[:-1]
+        clear = np.split(self.env.clearance(P), splits)
+        std = np.split(self.env.sensing_std(P), splits)
+        depth = np.split(self.env.sensing_depth(P), splits)
+        ti_cap = "time_invariant_gains" in getattr(self.steering, "capabilities", ())
+        out_var = float(self.env.default_noise_std) ** 2
+        for j, k in enumerate(keep):
+            edge = edges[k]
+            gains = np.asarray(edge.gains)
+            ti = edge.A is None and edge.B is None and ti_cap
+            data = EdgeData(
+                T=edge.steps, pos=pos[k], clearance=clear[j], noise_var=std[j] * std[j],
+                cost=float(edge.cost), K=gains[0] if ti else gains,
+                A=edge.A, B=edge.B, G=edge.G, time_invariant=ti,
+                depth=depth[j], out_var=out_var,
+            )
+            out[idx[k]] = (edge, data)
+        return out
 
     def add_edge(self, a: int, b: int, steered) -> int:
         edge, data = steered
@@ -166,15 +189,19 @@ class Graph:
         near = near[: max(self.max_neighbors - 1, 0)]
         v_new = self.add_vertex(x_rand)
         self.add_edge(v_nearest, v_new, e_nearest)
-        back = self.steer(x_rand, self.states[v_nearest])
-        if back is not None:
-            self.add_edge(v_new, v_nearest, back)
+        pairs = [(x_rand, self.states[v_nearest])]
         for v in near:
-            e = self.steer(self.states[v], x_rand)
+            pairs.append((self.states[v], x_rand))
+            pairs.append((x_rand, self.states[v]))
+        steered = self.steer_many(pairs)
+        if steered[0] is not None:
+            self.add_edge(v_new, v_nearest, steered[0])
+        for i, v in enumerate(near):
+            e = steered[1 + 2 * i]
             if e is not None:
                 self.add_edge(v, v_new, e)
                 on_queue(v)
-            e = self.steer(x_rand, self.states[v])
+            e = steered[2 + 2 * i]
             if e is not None:
                 self.add_edge(v_new, v, e)
         return v_new

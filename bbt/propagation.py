@@ -43,6 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt import _kernels
+
 __all__ = ["EdgeData", "BatchResult", "PathBeliefs", "propagate_batch", "propagate_reference"]
 
 # Reasons an edge propagation is rejected (counted in the plan's stats).
@@ -230,13 +232,25 @@ def propagate_batch(
     c_is_identity = C.shape == (n, n) and np.array_equal(C, np.eye(n))
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
-    pcov = np.zeros((N, Tmax + 1, 2, 2))
+    compiled = None
+    if not tv and c_is_identity and len(prop.pos) == 2:
+        compiled = _kernels.propagate_time_invariant(
+            Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
+            out_var if margin else None, prop.margin_sigma, prop.pos,
+            A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
     ix = np.ix_(prop.pos, prop.pos)
-    fb_cost = np.zeros(N)
     bad = np.zeros(N, dtype=bool)
-    steps = 0
+    if compiled is not None:
+        P_end, Pt, fb_cost, pcov = compiled
+        steps = int(Ts_sorted.sum())
+        Tmax_loop = 0
+    else:
+        pcov = np.zeros((N, Tmax + 1, 2, 2))
+        fb_cost = np.zeros(N)
+        steps = 0
+        Tmax_loop = Tmax
     active = N
-    for k in range(Tmax):
+    for k in range(Tmax_loop):
         while active > 0 and Ts_sorted[active - 1] <= k:
             active -= 1
         a = active
@@ -273,7 +287,8 @@ def propagate_batch(
         Pt[:a] = Pt_new
         Ph[:a] = _sym(AclPhAcl + LCPm)
         pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
-    P_end = Ph + Pt
+    if compiled is None:
+        P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
     finite &= np.abs(P_end).max(axis=(1, 2), initial=0.0) < _BLOWUP
     finite &= np.isfinite(pos).all(axis=(1, 2))

@@ -364,9 +364,12 @@ def test_decide_mode_gives_the_same_decisions_and_upper_bounds():
         exact = mc.probabilities(means, covs, clr)
         fast = mc.probabilities(means, covs, clr, decide=True)
         np.testing.assert_array_equal(exact < delta, fast < delta)
-        assert np.all(fast >= exact)
+        below = exact < delta
+        assert np.all(fast[below] >= exact[below])      # upper bounds below delta
+        assert np.all(fast[~below] <= exact[~below])    # counting stopped at ceil(delta N)
+        assert np.all(fast[~below] >= delta)
         changed = fast != exact
-        assert changed.any() and np.all(fast[changed] < delta)
+        assert (changed & below).any() and (changed & ~below).any()
 
 
 def test_monte_carlo_tail_evaluation_matches_testing_every_sample(env):
@@ -388,3 +391,35 @@ def test_monte_carlo_tail_evaluation_matches_testing_every_sample(env):
     assert np.abs(got - expected).max() <= 1.0 / mc.samples  # round-off at a boundary only
     assert (got == expected).mean() > 0.99
     assert (expected > 0).sum() > 30
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+@pytest.mark.parametrize("decide", [False, True])
+def test_compiled_kernel_equals_numpy_path(monkeypatch, decide):
+    """The Numba kernel and the NumPy path give bit-identical estimates (boxes and a convex
+    polygon; a non-convex obstacle makes the kernel decline)."""
+    from bbt import _kernels
+
+    obstacles = [box(2.0, 2.0, 4.0, 3.0), box(6.0, 0.5, 6.5, 7.0),
+                 polygon([(8.0, 7.0), (9.0, 6.2), (10.0, 7.0), (10.0, 8.0), (9.0, 8.7),
+                          (8.0, 8.0)])]
+    conv = Environment([[0.0, 11.0], [0.0, 10.0]], obstacles)
+    rng = np.random.default_rng(12)
+    S = 1500
+    means = rng.uniform(0.2, 10.8, (S, 2))
+    covs = random_covs(rng, S, 0.02, 0.9)
+    for e in (conv,):
+        mc = MonteCarloChance(e, 0.02, samples=700, seed=9)
+        clr = e.clearance(means)
+        compiled = mc.probabilities(means, covs, clr, decide=decide)
+        with monkeypatch.context() as m:
+            m.setattr(_kernels, "mc_tail_counts", lambda *a, **k: None)
+            reference = mc.probabilities(means, covs, clr, decide=decide)
+        np.testing.assert_array_equal(compiled, reference)
+        assert ((compiled > 0) & (compiled < 1)).sum() > 50
+    ncv = Environment([[0.0, 11.0], [0.0, 10.0]], [polygon(
+        [(1.0, 6.0), (4.0, 6.0), (4.0, 6.8), (1.8, 6.8), (1.8, 9.0), (1.0, 9.0)])])
+    assert _kernels.mc_tail_counts(ncv, means[:2], covs[:2, 0, 0], covs[:2, 1, 0],
+                                   covs[:2, 1, 1], np.zeros(2), np.ones(2), mc._z0,
+                                   mc._z1) is None

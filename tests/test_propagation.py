@@ -403,7 +403,8 @@ def test_chance_constraint_rejects_large_covariance_near_obstacle(obstacle_setup
     assert res.max_prob[1] >= p.chance.delta
     assert res.max_prob[0] < p.chance.delta
     ref = p.reference(large, 0.5 * large, e)
-    assert res.max_prob[1] == pytest.approx(ref.probs.max(), abs=1e-12)
+    # the planner's evaluation stops counting at ceil(delta N) hits: a lower bound >= delta
+    assert p.chance.delta <= res.max_prob[1] <= ref.probs.max() + 1e-12
     # steps 1..T only, probs[0] not checked
     assert ref.probs[0] == 0
     # the ok pairs are unaffected by the rejected one
@@ -502,3 +503,38 @@ def test_propagated_covariances_are_psd(prop, model, steer, case):
     np.testing.assert_allclose(res.P[0], ref.P[-1], rtol=1e-6,
                                atol=1e-10 * max(float(np.abs(P0).max()), 1.0))
     assert res.cost[0] >= e.cost - 1e-12
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+@pytest.mark.parametrize("margin", [0.0, 1.0])
+def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_env,
+                                                       closed_form_edges, margin):
+    """The Numba kernel of the constant-gain recursion against the NumPy batched path and
+    the per-pair reference, with and without the conservative sensing model."""
+    from bbt import _kernels
+
+    p = Propagator(model, R_CTRL, MonteCarloChance(info_env, 0.05, samples=500, seed=0),
+                   margin_sigma=margin)
+    rng = np.random.default_rng(5)
+    edges = [d for _, d in closed_form_edges] * 3
+    starts = [random_start(rng, scale=rng.choice([0.01, 0.1, 1.0])) for _ in edges]
+    P0 = np.stack([s[0] for s in starts])
+    Pt0 = np.stack([s[1] for s in starts])
+    calls = []
+    kernel = _kernels.propagate_time_invariant
+    monkeypatch.setattr(_kernels, "propagate_time_invariant",
+                        lambda *a, **k: calls.append(1) or kernel(*a, **k))
+    fast = p.batch(P0, Pt0, edges)
+    assert calls, "the compiled kernel was not used"
+    monkeypatch.setattr(_kernels, "propagate_time_invariant", lambda *a, **k: None)
+    slow = p.batch(P0, Pt0, edges)
+    assert_close(fast.P, slow.P)
+    assert_close(fast.Pt, slow.Pt)
+    np.testing.assert_allclose(fast.cost, slow.cost, rtol=1e-12)
+    np.testing.assert_array_equal(fast.reason, slow.reason)
+    np.testing.assert_allclose(fast.max_prob, slow.max_prob, atol=1e-12)
+    for i, e in enumerate(edges):
+        ref = p.reference(P0[i], Pt0[i], e)
+        assert_close(fast.P[i], ref.P[-1])
+        assert_close(fast.Pt[i], ref.Pt[-1])

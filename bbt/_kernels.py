@@ -1,0 +1,272 @@
+"""Compiled inner loops (Numba), each with a NumPy twin that is the reference.
+
+The planner's hot loops are small fixed-size linear algebra and point tests repeated
+millions of times; NumPy spends most of that time in per-call overhead and temporaries.
+The kernels here compute exactly the same floating-point operations in the same order as
+their NumPy counterparts (no ``fastmath``), so results agree bit for bit; the tests compare
+them.  ``BBT_NUMBA=0`` in the environment (or a missing ``numba``) selects the NumPy code.
+Kernels are compiled on first use and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+__all__ = ["ENABLED", "mc_tail_counts", "propagate_time_invariant"]
+
+
+def _numba_wanted() -> bool:
+    return os.environ.get("BBT_NUMBA", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+try:  # pragma: no cover - exercised through ENABLED
+    if not _numba_wanted():
+        raise ImportError("disabled by BBT_NUMBA")
+    import numba
+
+    ENABLED = True
+except ImportError:  # pragma: no cover - the NumPy path is tested with BBT_NUMBA=0 too
+    numba = None
+    ENABLED = False
+
+
+def _njit(fn):
+    if numba is None:
+        return None
+    return numba.njit(cache=True, nogil=True)(fn)
+
+
+def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, ymin, ymax,
+                    boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
+    """Per step ``s``: how many of the samples ``z[start[s]:]`` put ``mu + L z`` in collision,
+    counting up to ``limit`` (the count stops there); and how many points were tested.  Collision is
+    :meth:`bbt.environment.Environment.in_collision` for box and convex obstacles: outside
+    or on the bounds, inside or on a box, or within ``tol`` inside every face of a convex
+    obstacle."""
+    S = mu0.shape[0]
+    N = z0.shape[0]
+    nb = boxes.shape[0]
+    ng = gen_bbox.shape[0]
+    out = np.zeros(S, dtype=np.int64)
+    tested = np.zeros(S, dtype=np.int64)
+    for s in range(S):
+        m0 = mu0[s]
+        m1 = mu1[s]
+        a = l11[s]
+        b = l21[s]
+        c = l22[s]
+        cnt = 0
+        lim = limit[s]
+        for i in range(start[s], N):
+            x = m0 + a * z0[i]
+            y = m1 + (b * z0[i] + c * z1[i])
+            hit = not (x > xmin and x < xmax and y > ymin and y < ymax)
+            if not hit:
+                for j in range(nb):
+                    if (x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1]
+                            and y <= boxes[j, 3]):
+                        hit = True
+                        break
+            if not hit:
+                for g in range(ng):
+                    if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
+                            and y <= gen_bbox[g, 3]):
+                        inside = True
+                        for f in range(gen_start[g], gen_start[g + 1]):
+                            if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
+                                inside = False
+                                break
+                        if inside:
+                            hit = True
+                            break
+            tested[s] += 1
+            if hit:
+                cnt += 1
+                if cnt >= lim:
+                    break
+        out[s] = cnt
+    return out, tested
+
+
+_mc_tail_counts_jit = _njit(_mc_tail_counts)
+
+
+def mc_tail_counts(env, mu, l11, l21, l22, start, limit, z0, z1):
+    """Compiled Monte Carlo ``(hit counts, points tested)`` per step, or None when the kernel
+    cannot serve ``env`` (Numba unavailable, or non-convex obstacles, which need shapely)."""
+    if _mc_tail_counts_jit is None or env._ncv_idx.size:
+        return None
+    geo = getattr(env, "_kernel_geometry", None)
+    if geo is None:
+        boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx]).reshape(-1, 4)
+        if env._gen_idx.size:
+            gen_bbox = np.ascontiguousarray(env._obs_bbox[env._gen_idx])
+            gen_start = np.asarray(env._gen_start, dtype=np.int64)
+            gen_a = np.ascontiguousarray(env._gen_a, dtype=float)
+            gen_b = np.ascontiguousarray(env._gen_b, dtype=float)
+        else:
+            gen_bbox = np.zeros((0, 4))
+            gen_start = np.zeros(1, dtype=np.int64)
+            gen_a = np.zeros((0, 2))
+            gen_b = np.zeros(0)
+        geo = (float(env._xmin), float(env._xmax), float(env._ymin), float(env._ymax),
+               boxes, gen_bbox, gen_start, gen_a, gen_b, float(env.tolerance))
+        env._kernel_geometry = geo
+    return _mc_tail_counts_jit(
+        np.ascontiguousarray(mu[:, 0]), np.ascontiguousarray(mu[:, 1]),
+        np.ascontiguousarray(l11), np.ascontiguousarray(l21), np.ascontiguousarray(l22),
+        np.asarray(start, dtype=np.int64), np.asarray(limit, dtype=np.int64), z0, z1, *geo)
+
+
+def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
+                  A, Acl, GG, KRK):  # pragma: no cover - compiled
+    """The covariance recursion of :func:`bbt.propagation.propagate_batch` for constant
+    ``A``, ``Acl = A + B K``, ``G G'`` and ``C = I``, pair by pair:
+
+        Pm  = A P~ A' + G G'                        (prior error covariance)
+        S   = Pm + v I,  P~+ = sym(v S^-1 Pm)       (Kalman update, S^-1 by Cholesky)
+        P^+ = sym(Acl P^ Acl' + Pm - P~+)           (estimated-state covariance)
+
+    with the sensing variance ``v`` of the step (or ``out_var`` where the conservative
+    sensing model does not trust the region), the feedback cost ``tr(K'RK P^)`` per step,
+    and the position block of ``P = P^ + P~`` at every step.  A non-positive Cholesky pivot
+    makes the pair's results NaN (the caller rejects non-finite pairs)."""
+    N = P0.shape[0]
+    n = P0.shape[1]
+    Tmax = noise_var.shape[1] - 1
+    P_end = np.empty((N, n, n))
+    Pt_end = np.empty((N, n, n))
+    fb = np.zeros(N)
+    pcov = np.zeros((N, Tmax + 1, 2, 2))
+    Pt = np.empty((n, n))
+    Ph = np.empty((n, n))
+    tmp = np.empty((n, n))
+    Pm = np.empty((n, n))
+    M = np.empty((n, n))
+    L = np.empty((n, n))
+    X = np.empty((n, n))
+    for i in range(N):
+        for a in range(n):
+            for b in range(n):
+                Pt[a, b] = Pt0[i, a, b]
+                Ph[a, b] = P0[i, a, b] - Pt0[i, a, b]
+        failed = False
+        for k in range(T[i]):
+            c = 0.0
+            for a in range(n):
+                for b in range(n):
+                    c += Ph[a, b] * KRK[b, a]
+            fb[i] += c
+            # Pm = A Pt A' + GG
+            for a in range(n):
+                for b in range(n):
+                    s = 0.0
+                    for q in range(n):
+                        s += A[a, q] * Pt[q, b]
+                    tmp[a, b] = s
+            for a in range(n):
+                for b in range(n):
+                    s = 0.0
+                    for q in range(n):
+                        s += tmp[a, q] * A[b, q]
+                    Pm[a, b] = s + GG[a, b]
+            # M = Acl Ph Acl'
+            for a in range(n):
+                for b in range(n):
+                    s = 0.0
+                    for q in range(n):
+                        s += Acl[a, q] * Ph[q, b]
+                    tmp[a, b] = s
+            for a in range(n):
+                for b in range(n):
+                    s = 0.0
+                    for q in range(n):
+                        s += tmp[a, q] * Acl[b, q]
+                    M[a, b] = s
+            var = noise_var[i, k + 1]
+            if use_margin:
+                sa = M[p0, p0] + Pm[p0, p0]
+                sc = M[p1, p1] + Pm[p1, p1]
+                sb = 0.5 * ((M[p0, p1] + Pm[p0, p1]) + (M[p1, p0] + Pm[p1, p0]))
+                lam = 0.5 * (sa + sc) + np.sqrt((0.5 * (sa - sc)) ** 2 + sb * sb)
+                if not (depth[i, k + 1] >= margin_sigma * np.sqrt(lam)):
+                    var = out_var[i]
+            # Cholesky of S = Pm + var I (lower L)
+            for a in range(n):
+                for b in range(a + 1):
+                    s = Pm[a, b] + (var if a == b else 0.0)
+                    for q in range(b):
+                        s -= L[a, q] * L[b, q]
+                    if a == b:
+                        if not (s > 0.0):
+                            failed = True
+                            break
+                        L[a, a] = np.sqrt(s)
+                    else:
+                        L[a, b] = s / L[b, b]
+                if failed:
+                    break
+            if failed:
+                break
+            # X = S^-1 Pm: forward then backward substitution, column by column
+            for col in range(n):
+                for a in range(n):
+                    s = Pm[a, col]
+                    for q in range(a):
+                        s -= L[a, q] * X[q, col]
+                    X[a, col] = s / L[a, a]
+                for a in range(n - 1, -1, -1):
+                    s = X[a, col]
+                    for q in range(a + 1, n):
+                        s -= L[q, a] * X[q, col]
+                    X[a, col] = s / L[a, a]
+            for a in range(n):
+                for b in range(n):
+                    tmp[a, b] = 0.5 * (var * X[a, b] + var * X[b, a])   # P~+
+            for a in range(n):
+                for b in range(n):
+                    Pt[a, b] = tmp[a, b]
+            for a in range(n):
+                for b in range(n):
+                    tmp[a, b] = M[a, b] + (Pm[a, b] - Pt[a, b])
+            for a in range(n):
+                for b in range(n):
+                    Ph[a, b] = 0.5 * (tmp[a, b] + tmp[b, a])
+            pcov[i, k + 1, 0, 0] = Ph[p0, p0] + Pt[p0, p0]
+            pcov[i, k + 1, 0, 1] = Ph[p0, p1] + Pt[p0, p1]
+            pcov[i, k + 1, 1, 0] = Ph[p1, p0] + Pt[p1, p0]
+            pcov[i, k + 1, 1, 1] = Ph[p1, p1] + Pt[p1, p1]
+        for a in range(n):
+            for b in range(n):
+                if failed:
+                    P_end[i, a, b] = np.nan
+                    Pt_end[i, a, b] = np.nan
+                else:
+                    P_end[i, a, b] = Ph[a, b] + Pt[a, b]
+                    Pt_end[i, a, b] = Pt[a, b]
+    return P_end, Pt_end, fb, pcov
+
+
+_propagate_ti_jit = _njit(_propagate_ti)
+
+
+def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                             A, Acl, GG, KRK):
+    """Compiled recursion (see :func:`_propagate_ti`), or None without Numba."""
+    if _propagate_ti_jit is None:
+        return None
+    N = P0.shape[0]
+    use_margin = depth is not None
+    if depth is None:
+        depth = np.zeros((N, noise_var.shape[1]))
+        out_var = np.zeros(N)
+    return _propagate_ti_jit(
+        np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
+        np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
+        np.ascontiguousarray(depth, dtype=float),
+        np.ascontiguousarray(out_var, dtype=float).reshape(N), float(margin_sigma),
+        bool(use_margin), int(pos[0]), int(pos[1]),
+        np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
+        np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
