@@ -14,7 +14,8 @@ import os
 
 import numpy as np
 
-__all__ = ["ENABLED", "mc_tail_counts", "propagate_time_invariant"]
+__all__ = ["ENABLED", "box_clearance", "mc_tail_counts", "pairwise_relations",
+           "propagate_time_invariant"]
 
 
 def _numba_wanted() -> bool:
@@ -270,3 +271,107 @@ def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma
         bool(use_margin), int(pos[0]), int(pos[1]),
         np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
         np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
+
+
+def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cover - compiled
+    """Compiled twin of :func:`bbt.belief.pairwise_relations` for aligned pair stacks: the
+    same cost, diagonal and slack tests, then the same LAPACK eigenvalues (``eigvalsh``) for
+    the pairs that pass them."""
+    K = c.shape[0]
+    n = P.shape[1]
+    theirs = np.zeros(K, dtype=np.bool_)
+    ours = np.zeros(K, dtype=np.bool_)
+    DP = np.empty((n, n))
+    DT = np.empty((n, n))
+    for p in range(K):
+        th = cb[p] <= c[p] + tol * max(abs(c[p]), 1.0)
+        ou = c[p] <= cb[p] + tol * max(abs(cb[p]), 1.0)
+        if not (th or ou):
+            continue
+        sa = 0.0
+        sb = 0.0
+        ta = 0.0
+        tb = 0.0
+        for a in range(n):
+            sa = max(sa, abs(P[p, a, a]))
+            sb = max(sb, abs(Pb[p, a, a]))
+            ta = max(ta, abs(Pt[p, a, a]))
+            tb = max(tb, abs(Ptb[p, a, a]))
+        sP = epsilon + tol * max(max(sb, sa), 1e-300)
+        sT = epsilon + tol * max(max(tb, ta), 1e-300)
+        for a in range(n):
+            dp = P[p, a, a] - Pb[p, a, a]
+            dt = Pt[p, a, a] - Ptb[p, a, a]
+            if not (dp >= -sP and dt >= -sT):
+                th = False
+            if not (dp <= sP and dt <= sT):
+                ou = False
+        if not (th or ou):
+            continue
+        for a in range(n):
+            for b in range(n):
+                DP[a, b] = P[p, a, b] - Pb[p, a, b]
+                DT[a, b] = Pt[p, a, b] - Ptb[p, a, b]
+        ev = np.linalg.eigvalsh(DP)
+        et = np.linalg.eigvalsh(DT)
+        if th:
+            th = ev[0] >= -sP and et[0] >= -sT
+        if ou:
+            ou = ev[n - 1] <= sP and et[n - 1] <= sT
+        theirs[p] = th
+        ours[p] = ou
+    return theirs, ours
+
+
+_pairwise_relations_jit = _njit(_pairwise_relations)
+
+
+def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):
+    """Compiled ``(b_dom_a, a_dom_b)`` for aligned pair stacks, or None without Numba."""
+    if _pairwise_relations_jit is None:
+        return None
+    return _pairwise_relations_jit(
+        np.ascontiguousarray(c, dtype=float), np.ascontiguousarray(P, dtype=float),
+        np.ascontiguousarray(Pt, dtype=float), np.ascontiguousarray(cb, dtype=float),
+        np.ascontiguousarray(Pb, dtype=float), np.ascontiguousarray(Ptb, dtype=float),
+        float(epsilon), float(tol))
+
+
+def _box_clearance(x, y, xmin, xmax, ymin, ymax, boxes):  # pragma: no cover - compiled
+    """Distance from each point to the bounds' boundary or the nearest box, 0 in collision
+    (outside or on the bounds, inside or on a box) and for non-finite points."""
+    S = x.shape[0]
+    out = np.zeros(S)
+    for s in range(S):
+        px = x[s]
+        py = y[s]
+        if not (np.isfinite(px) and np.isfinite(py)):
+            continue
+        if not (px > xmin and px < xmax and py > ymin and py < ymax):
+            continue
+        d = min(min(px - xmin, xmax - px), min(py - ymin, ymax - py))
+        hit = False
+        for j in range(boxes.shape[0]):
+            dx = max(max(boxes[j, 0] - px, px - boxes[j, 2]), 0.0)
+            dy = max(max(boxes[j, 1] - py, py - boxes[j, 3]), 0.0)
+            if dx == 0.0 and dy == 0.0:
+                hit = True
+                break
+            d = min(d, np.sqrt(dx * dx + dy * dy))
+        if not hit:
+            out[s] = d
+    return out
+
+
+_box_clearance_jit = _njit(_box_clearance)
+
+
+def box_clearance(env, points):
+    """Compiled :meth:`Environment.clearance` for environments whose obstacles are all
+    axis-aligned boxes, or None (Numba unavailable, or other obstacles)."""
+    if _box_clearance_jit is None or env._gen_idx.size or env._ncv_idx.size:
+        return None
+    boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx]).reshape(-1, 4)
+    return _box_clearance_jit(np.ascontiguousarray(points[:, 0]),
+                              np.ascontiguousarray(points[:, 1]), float(env._xmin),
+                              float(env._xmax), float(env._ymin), float(env._ymax), boxes)

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bbt import _kernels
+
 __all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates",
            "dominance_relations", "pairwise_relations", "ADDED", "DOMINATED", "SKIPPED"]
 
@@ -150,6 +152,7 @@ class BeliefTree:
         self.nodes: list[BeliefNode] = []
         self.at_vertex: dict[int, list[int]] = {}
         self.pruned = 0
+        self._member_arrays: dict[int, np.ndarray] = {}
         # cost, P and P~ of every node ever created, indexed by node id (grown by doubling)
         self._C = np.empty(0)
         self._Pa = np.empty((0, 0, 0))
@@ -170,12 +173,21 @@ class BeliefTree:
         self._Pa[i] = node.P
         self._Pta[i] = node.Pt
 
+    def _members(self, vertex: int) -> np.ndarray:
+        """Ids of the alive nodes at ``vertex`` as an array, cached until membership changes."""
+        arr = self._member_arrays.get(vertex)
+        if arr is None:
+            arr = np.array(self.at_vertex.get(vertex, ()), dtype=np.intp)
+            self._member_arrays[vertex] = arr
+        return arr
+
     # -- construction -------------------------------------------------------------------
     def add_root(self, vertex: int, P: np.ndarray, Pt: np.ndarray) -> BeliefNode:
         node = BeliefNode(id=len(self.nodes), vertex=vertex, P=P, Pt=Pt, cost=0.0)
         self.nodes.append(node)
         self._store(node)
         self.at_vertex.setdefault(vertex, []).append(node.id)
+        self._member_arrays.pop(vertex, None)
         return node
 
     def append(
@@ -212,21 +224,23 @@ class BeliefTree:
         max_probs = np.zeros(k) if max_probs is None else np.asarray(max_probs, dtype=float)
         eps, tol = self.epsilon, self.tol
         # candidate vs the nodes at its vertex now
-        members = [list(self.at_vertex.get(v, ())) for v in vertices]
-        lens = np.fromiter((len(m) for m in members), dtype=np.intp, count=k)
-        mem = np.fromiter((j for m in members for j in m), dtype=np.intp, count=int(lens.sum()))
+        members = [self._members(v) for v in vertices]
+        lens = np.fromiter((m.size for m in members), dtype=np.intp, count=k)
+        mem = np.concatenate(members) if k else np.zeros(0, dtype=np.intp)
         ci = np.repeat(np.arange(k), lens)
         # candidate vs earlier candidates at the same vertex
-        by_vertex: dict[int, list[int]] = {}
-        ai: list[int] = []
-        bj: list[int] = []
-        for i, v in enumerate(vertices):
-            earlier = by_vertex.setdefault(v, [])
-            ai.extend([i] * len(earlier))
-            bj.extend(earlier)
-            earlier.append(i)
-        ai_a = np.asarray(ai, dtype=np.intp)
-        bj_a = np.asarray(bj, dtype=np.intp)
+        va = np.asarray(vertices, dtype=np.intp)
+        order = np.argsort(va, kind="stable")
+        bounds = np.flatnonzero(np.diff(va[order])) + 1
+        ai_parts, bj_parts = [], []
+        for grp in np.split(order, bounds):
+            if grp.size > 1:
+                jj, ii = np.triu_indices(grp.size, 1)      # jj < ii: earlier, later
+                ai_parts.append(grp[ii])
+                bj_parts.append(grp[jj])
+        ai_a = np.concatenate(ai_parts) if ai_parts else np.zeros(0, dtype=np.intp)
+        bj_a = np.concatenate(bj_parts) if bj_parts else np.zeros(0, dtype=np.intp)
+        ai, bj = ai_a.tolist(), bj_a.tolist()
         A = np.concatenate([ci, ai_a])
         if A.size:
             bc = np.concatenate([self._C[mem], costs[bj_a]])
@@ -238,8 +252,11 @@ class BeliefTree:
                 b_dom = bc <= costs[A] + tol * np.maximum(np.abs(costs[A]), 1.0)
                 a_dom = ~b_dom
             else:
-                b_dom, a_dom = pairwise_relations(costs[A], Ps[A], Pts[A], bc, bP, bPt,
+                rel = _kernels.pairwise_relations(costs[A], Ps[A], Pts[A], bc, bP, bPt,
                                                   eps, tol)
+                if rel is None:
+                    rel = pairwise_relations(costs[A], Ps[A], Pts[A], bc, bP, bPt, eps, tol)
+                b_dom, a_dom = rel
         else:
             b_dom = a_dom = np.zeros(0, dtype=bool)
         m = ci.size
@@ -286,6 +303,7 @@ class BeliefTree:
             nodes.append(node)
             self._store(node)
             self.at_vertex.setdefault(v, []).append(node.id)
+            self._member_arrays.pop(v, None)
             nodes[parent].children.append(node.id)
             out[i] = node
             status[i] = ADDED
@@ -303,6 +321,7 @@ class BeliefTree:
             node.alive = False
             node.pruned_at = len(self.nodes)
             self.at_vertex[node.vertex].remove(nid)
+            self._member_arrays.pop(node.vertex, None)
             count += 1
             stack.extend(node.children)
         self.pruned += count

@@ -25,6 +25,8 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from bbt import _kernels
+
 __all__ = [
     "Environment",
     "EnvironmentSpecError",
@@ -446,6 +448,9 @@ class Environment:
         (...) float ndarray
         """
         p, shape = self._as_points(points)
+        fast = _kernels.box_clearance(self, p)
+        if fast is not None:
+            return fast.reshape(shape)
         x, y = p[:, 0], p[:, 1]
         d = np.minimum(
             np.minimum(x - self._xmin, self._xmax - x), np.minimum(y - self._ymin, self._ymax - y)

@@ -98,6 +98,7 @@ class Graph:
         self.failures: Counter[str] = Counter()
         self.connect_calls = 0
         self.samples = 0
+        self._gain_pool: dict = {}
 
     # -- basic operations -----------------------------------------------------------------
     def add_vertex(self, x: np.ndarray) -> int:
@@ -152,9 +153,14 @@ class Graph:
             edge = edges[k]
             gains = np.asarray(edge.gains)
             ti = edge.A is None and edge.B is None and ti_cap
+            if ti:
+                # one array object per distinct constant gain, so that the propagation can
+                # recognise a batch with a single gain by identity
+                K = gains[0]
+                K = self._gain_pool.setdefault((K.shape, K.tobytes()), K)
             data = EdgeData(
                 T=edge.steps, pos=pos[k], clearance=clear[j], noise_var=std[j] * std[j],
-                cost=float(edge.cost), K=gains[0] if ti else gains,
+                cost=float(edge.cost), K=K if ti else gains,
                 A=edge.A, B=edge.B, G=edge.G, time_invariant=ti,
                 depth=depth[j], out_var=out_var,
             )

@@ -324,3 +324,23 @@ def test_sample_free():
     blocked = Environment([[0, 1], [0, 1]], [box(-1, -1, 2, 2)])
     with pytest.raises(RuntimeError):
         blocked.sample_free(3, np.random.default_rng(0), max_rounds=5)
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+def test_compiled_box_clearance_equals_shapely(monkeypatch):
+    """The compiled clearance of box-only maps against the shapely distance path, including
+    points in boxes, on and outside the bounds, and non-finite points."""
+    from bbt import _kernels
+
+    env = Environment([[0.0, 10.0], [0.0, 8.0]],
+                      [box(1.0, 1.0, 3.0, 2.0), box(5.0, 0.0, 6.0, 5.0), box(2.5, 4.0, 9.0, 4.5)])
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-1.0, 11.0, (5000, 2))
+    P[:4] = [[np.nan, 1.0], [1.0, np.inf], [0.0, 3.0], [3.0, 2.0]]
+    fast = env.clearance(P)
+    monkeypatch.setattr(_kernels, "box_clearance", lambda *a: None)
+    slow = env.clearance(P)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fast == 0, slow == 0)
+    assert (slow == 0).sum() > 500 and (slow > 0.5).sum() > 500
