@@ -15,7 +15,7 @@ import os
 import numpy as np
 
 __all__ = ["ENABLED", "box_clearance", "mc_tail_counts", "pairwise_relations",
-           "propagate_time_invariant"]
+           "polylines_hit_boxes", "propagate_time_invariant"]
 
 
 def _numba_wanted() -> bool:
@@ -375,3 +375,75 @@ def box_clearance(env, points):
     return _box_clearance_jit(np.ascontiguousarray(points[:, 0]),
                               np.ascontiguousarray(points[:, 1]), float(env._xmin),
                               float(env._xmax), float(env._ymin), float(env._ymax), boxes)
+
+
+def _segments_hit_boxes(P, starts, ends, boxes):  # pragma: no cover - compiled
+    """For each polyline ``P[starts[i]:ends[i]]``: whether any of its segments (or its lone
+    point) meets any closed box, by clipping the segment's parameter interval against the
+    box's slabs (Liang-Barsky)."""
+    L = starts.shape[0]
+    out = np.zeros(L, dtype=np.bool_)
+    nb = boxes.shape[0]
+    for i in range(L):
+        s0 = starts[i]
+        s1 = ends[i]
+        hit = False
+        for k in range(s0, max(s1 - 1, s0 + 1)):
+            x0 = P[k, 0]
+            y0 = P[k, 1]
+            if s1 - s0 >= 2:
+                dx = P[k + 1, 0] - x0
+                dy = P[k + 1, 1] - y0
+            else:
+                dx = 0.0
+                dy = 0.0
+            for j in range(nb):
+                t0 = 0.0
+                t1 = 1.0
+                ok = True
+                # x slab
+                if dx == 0.0:
+                    if x0 < boxes[j, 0] or x0 > boxes[j, 2]:
+                        ok = False
+                else:
+                    ta = (boxes[j, 0] - x0) / dx
+                    tb = (boxes[j, 2] - x0) / dx
+                    if ta > tb:
+                        ta, tb = tb, ta
+                    t0 = max(t0, ta)
+                    t1 = min(t1, tb)
+                    if t0 > t1:
+                        ok = False
+                if ok:
+                    if dy == 0.0:
+                        if y0 < boxes[j, 1] or y0 > boxes[j, 3]:
+                            ok = False
+                    else:
+                        ta = (boxes[j, 1] - y0) / dy
+                        tb = (boxes[j, 3] - y0) / dy
+                        if ta > tb:
+                            ta, tb = tb, ta
+                        t0 = max(t0, ta)
+                        t1 = min(t1, tb)
+                        if t0 > t1:
+                            ok = False
+                if ok:
+                    hit = True
+                    break
+            if hit:
+                break
+        out[i] = hit
+    return out
+
+
+_segments_hit_boxes_jit = _njit(_segments_hit_boxes)
+
+
+def polylines_hit_boxes(env, P, starts, ends):
+    """Compiled "does polyline i meet an obstacle" for box-only maps, or None."""
+    if _segments_hit_boxes_jit is None or env._gen_idx.size or env._ncv_idx.size:
+        return None
+    boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx]).reshape(-1, 4)
+    return _segments_hit_boxes_jit(np.ascontiguousarray(P, dtype=float),
+                                   np.asarray(starts, dtype=np.int64),
+                                   np.asarray(ends, dtype=np.int64), boxes)

@@ -410,6 +410,9 @@ class Environment:
         ok = np.logical_and.reduceat(inside, first)
         if self._union is None:
             return ok
+        hit = _kernels.polylines_hit_boxes(self, P, first, first + lens)
+        if hit is not None:
+            return ok & ~hit
         cand = np.flatnonzero(ok)
         if cand.size == 0:
             return ok

@@ -112,15 +112,23 @@ class Graph:
         return self.steer_many([(xa, xb)])[0]
 
     def steer_many(self, pairs):
-        """:meth:`steer` for several (x_a, x_b) pairs: Connect is called pair by pair, the
-        environment queries (ObstacleFree, clearance, sensing noise) run once over all the
-        nominal paths.  Returns one (Edge, EdgeData) or None per pair."""
+        """:meth:`steer` for several (x_a, x_b) pairs: Connect runs pair by pair (or through
+        the backend's ``connect_many`` when it has one), the environment queries
+        (ObstacleFree, clearance, sensing noise) once over all the nominal paths.  Returns one
+        (Edge, EdgeData) or None per pair."""
         out = [None] * len(pairs)
         edges, idx = [], []
+        batched = None
+        many = getattr(self.steering, "connect_many", None)
+        if many is not None and len(pairs) > 1:
+            try:
+                batched = many(pairs)
+            except Exception:  # fall back to pair-by-pair calls, which count the error
+                batched = None
         for i, (xa, xb) in enumerate(pairs):
             self.connect_calls += 1
             try:
-                edge = self.steering.connect(xa, xb)
+                edge = batched[i] if batched is not None else self.steering.connect(xa, xb)
             except Exception as exc:  # a backend bug must not crash planning; count it
                 self.failures[f"steering_error:{type(exc).__name__}"] += 1
                 continue

@@ -324,7 +324,7 @@ class ClosedFormLinear:
         SteeringError
             Only for states of the wrong shape (a programming error, not numerical trouble).
         """
-        n, m = self.n, self.m
+        n = self.n
         x_a = np.asarray(x_a, dtype=float)
         x_b = np.asarray(x_b, dtype=float)
         if x_a.shape != (n,) or x_b.shape != (n,):
@@ -353,6 +353,39 @@ class ClosedFormLinear:
                 i = int(np.argmin(J))  # first minimum: ties go to the smallest T
                 if not math.isfinite(J[i]):
                     return ConnectFailure("non_finite", "the cost is not finite for any T")
+        return self._edge_for(x_a, x_b, i)
+
+    def connect_many(self, pairs) -> list:
+        """:meth:`connect` for a sequence of ``(x_a, x_b)`` pairs; the horizon search runs
+        for all pairs in one matrix product (same results up to round-off)."""
+        n = self.n
+        pairs = list(pairs)
+        if not pairs:
+            return []
+        try:
+            XA = np.array([p[0] for p in pairs], dtype=float)
+            XB = np.array([p[1] for p in pairs], dtype=float)
+        except ValueError:
+            return [self.connect(a, b) for a, b in pairs]
+        if (XA.shape != (len(pairs), n) or XB.shape != (len(pairs), n) or self._Ts.size == 1
+                or not self._any_valid or not (np.isfinite(XA).all() and np.isfinite(XB).all())):
+            return [self.connect(a, b) for a, b in pairs]
+        with np.errstate(all="ignore"):
+            Z = (np.concatenate((XB, XA), axis=1) @ self._Zmap.T).reshape(len(pairs), -1, n)
+            J = self.dt * np.einsum("pti,pti->pt", Z, Z) + self._penalty
+            best = np.argmin(J, axis=1)
+        out = []
+        for p, i in enumerate(best.tolist()):
+            if not math.isfinite(J[p, i]):
+                out.append(ConnectFailure("non_finite", "the cost is not finite for any T"))
+            else:
+                out.append(self._edge_for(XA[p], XB[p], i))
+        return out
+
+    def _edge_for(self, x_a, x_b, i: int) -> Edge | ConnectFailure:
+        """The edge of horizon ``self._Ts[i]`` from ``x_a`` to ``x_b``."""
+        n, m = self.n, self.m
+        with np.errstate(all="ignore"):
             T = int(self._Ts[i])
             if not math.isfinite(self._penalty[i]):
                 return ConnectFailure(

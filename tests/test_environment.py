@@ -344,3 +344,34 @@ def test_compiled_box_clearance_equals_shapely(monkeypatch):
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(fast == 0, slow == 0)
     assert (slow == 0).sum() > 500 and (slow > 0.5).sum() > 500
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+def test_compiled_paths_free_equals_shapely(monkeypatch):
+    """Box maps: the compiled segment test against shapely's exact predicate, on random
+    polylines and on polylines that touch a box exactly (edge, corner, lone point)."""
+    from bbt import _kernels
+
+    env = Environment([[0.0, 10.0], [0.0, 8.0]],
+                      [box(1.0, 1.0, 3.0, 2.0), box(5.0, 0.0, 6.0, 5.0), box(2.5, 4.0, 9.0, 4.5)])
+    rng = np.random.default_rng(4)
+    polys = []
+    for _ in range(4000):
+        k = int(rng.integers(1, 7))
+        p = rng.uniform(0.5, 9.5, 2) + rng.normal(0.0, 0.8, (k, 2))
+        if rng.random() < 0.15:
+            p = np.repeat(p[:1], k, axis=0)
+        polys.append(p)
+    polys += [np.array([[0.5, 2.0], [4.0, 2.0]]),      # along a box's top edge
+              np.array([[0.5, 0.5], [1.0, 1.0]]),      # ends at a corner
+              np.array([[3.0, 2.0]]),                   # lone point on a corner
+              np.array([[3.5, 3.0], [3.5, 3.9999]]),   # stops just short
+              np.array([[0.5, 3.0], [3.0, 2.0], [3.0, 2.0], [4.0, 3.0]])]  # vertex at corner
+    fast = env.paths_free(polys)
+    monkeypatch.setattr(_kernels, "polylines_hit_boxes", lambda *a: None)
+    slow = env.paths_free(polys)
+    np.testing.assert_array_equal(fast, slow)
+    np.testing.assert_array_equal(slow, [env.path_free(p) for p in polys])
+    assert fast[-5:].tolist() == [False, False, False, True, False]
+    assert 0.2 < fast.mean() < 0.9

@@ -490,3 +490,25 @@ def test_all_exports():
         "Edge", "ConnectFailure", "SteeringError",
         "get_backend", "available_backends", "register_backend",
     }
+
+
+def test_connect_many_equals_connect():
+    """The batched horizon search gives the same edges as pair-by-pair Connect."""
+    model = double_integrator()
+    st_ = ClosedFormLinear(model, R=np.eye(2), time_weight=10.0, max_steps=60)
+    rng = np.random.default_rng(8)
+    pairs = [(np.concatenate([rng.uniform(0, 10, 2), rng.uniform(-1, 1, 2) * (k % 2)]),
+              np.concatenate([rng.uniform(0, 10, 2), np.zeros(2)])) for k in range(200)]
+    pairs.append((pairs[0][0], pairs[0][0]))          # zero-length edge
+    many = st_.connect_many(pairs)
+    assert len(many) == len(pairs)
+    for (a, b), e in zip(pairs, many, strict=True):
+        one = st_.connect(a, b)
+        assert bool(one) == bool(e)
+        assert e.steps == one.steps
+        np.testing.assert_allclose(e.states, one.states, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(e.controls, one.controls, rtol=1e-12, atol=1e-12)
+        assert e.cost == pytest.approx(one.cost, rel=1e-12)
+    # bad input falls back to connect(), which reports it
+    bad = st_.connect_many([(pairs[0][0], np.full(4, np.nan)), pairs[1]])
+    assert not bad[0] and bad[0].reason == "non_finite" and bool(bad[1])
