@@ -7,6 +7,8 @@ graph (RRG-D), propagation, chance constraints and the partial order are this on
 from __future__ import annotations
 
 import enum
+import signal
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -267,11 +269,33 @@ class BeliefPlanner:
         if self.start_prob >= self.chance.delta:
             return PlanResult.from_planner(self, note="the start belief violates the chance "
                                            f"constraint (P = {self.start_prob:.3g})")
+        restore = self._catch_sigint()
         try:
             self._run()
         except KeyboardInterrupt:
             self.interrupted = True
+        finally:
+            restore()
         return PlanResult.from_planner(self)
+
+    def _catch_sigint(self):
+        """While planning in the main thread, Ctrl-C sets ``interrupted`` (checked between
+        batched calls) instead of raising inside numerical or compiled code; a second Ctrl-C
+        raises KeyboardInterrupt as usual.  Returns the function that restores the previous
+        handler."""
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        previous = signal.getsignal(signal.SIGINT)
+        if previous is not signal.default_int_handler:
+            return lambda: None        # someone else (e.g. a sweep) decides what Ctrl-C does
+
+        def handler(signum, frame):
+            if self.interrupted:
+                raise KeyboardInterrupt
+            self.interrupted = True
+
+        signal.signal(signal.SIGINT, handler)
+        return lambda: signal.signal(signal.SIGINT, previous)
 
     def _run(self) -> None:  # pragma: no cover - implemented by subclasses
         raise NotImplementedError
