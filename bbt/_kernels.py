@@ -273,16 +273,41 @@ def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma
         np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
 
 
+def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled
+    """Whether ``sign * D + shift * I`` is positive definite: a Cholesky factorisation in
+    ``L`` succeeds with positive pivots.  For ``shift > 0`` this decides
+    ``lambda_min(sign * D) > -shift``, which differs from the eigenvalue test
+    ``>= -shift`` only on the boundary itself (within round-off of it)."""
+    n = D.shape[0]
+    for a in range(n):
+        for b in range(a + 1):
+            v = sign * D[a, b] + (shift if a == b else 0.0)
+            for q in range(b):
+                v -= L[a, q] * L[b, q]
+            if a == b:
+                if not (v > 0.0):
+                    return False
+                L[a, a] = np.sqrt(v)
+            else:
+                L[a, b] = v / L[b, b]
+    return True
+
+
+_shifted_pd_jit = _njit(_shifted_pd)
+
+
 def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cover - compiled
     """Compiled twin of :func:`bbt.belief.pairwise_relations` for aligned pair stacks: the
-    same cost, diagonal and slack tests, then the same LAPACK eigenvalues (``eigvalsh``) for
-    the pairs that pass them."""
+    same cost, diagonal and slack tests; the Loewner tests ``lambda_min(D) >= -slack`` and
+    ``lambda_max(D) <= slack`` by Cholesky factorisations of ``D + slack I`` and
+    ``slack I - D`` (see :func:`_shifted_pd`) instead of eigenvalues."""
     K = c.shape[0]
     n = P.shape[1]
     theirs = np.zeros(K, dtype=np.bool_)
     ours = np.zeros(K, dtype=np.bool_)
     DP = np.empty((n, n))
     DT = np.empty((n, n))
+    L = np.empty((n, n))
     for p in range(K):
         th = cb[p] <= c[p] + tol * max(abs(c[p]), 1.0)
         ou = c[p] <= cb[p] + tol * max(abs(cb[p]), 1.0)
@@ -312,12 +337,10 @@ def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cove
             for b in range(n):
                 DP[a, b] = P[p, a, b] - Pb[p, a, b]
                 DT[a, b] = Pt[p, a, b] - Ptb[p, a, b]
-        ev = np.linalg.eigvalsh(DP)
-        et = np.linalg.eigvalsh(DT)
         if th:
-            th = ev[0] >= -sP and et[0] >= -sT
+            th = _shifted_pd_jit(DP, 1.0, sP, L) and _shifted_pd_jit(DT, 1.0, sT, L)
         if ou:
-            ou = ev[n - 1] <= sP and et[n - 1] <= sT
+            ou = _shifted_pd_jit(DP, -1.0, sP, L) and _shifted_pd_jit(DT, -1.0, sT, L)
         theirs[p] = th
         ours[p] = ou
     return theirs, ours

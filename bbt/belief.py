@@ -18,6 +18,7 @@ the test robust to round-off between the batched and the reference propagation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -110,6 +111,15 @@ def dominance_relations(costs, Ps, Pts, c, P, Pt, epsilon=0.0, tol=1e-10):
     costs = np.asarray(costs, dtype=float)
     return pairwise_relations(np.full(costs.shape, float(c)), P, Pt, costs, Ps, Pts,
                               epsilon, tol)
+
+
+@lru_cache(maxsize=512)
+def _pairs_below(g: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (j, i) with j < i < g (read-only, cached per size)."""
+    jj, ii = np.triu_indices(g, 1)
+    jj.setflags(write=False)
+    ii.setflags(write=False)
+    return jj, ii
 
 
 @dataclass(eq=False)
@@ -235,12 +245,11 @@ class BeliefTree:
         ai_parts, bj_parts = [], []
         for grp in np.split(order, bounds):
             if grp.size > 1:
-                jj, ii = np.triu_indices(grp.size, 1)      # jj < ii: earlier, later
+                jj, ii = _pairs_below(grp.size)           # jj < ii: earlier, later
                 ai_parts.append(grp[ii])
                 bj_parts.append(grp[jj])
         ai_a = np.concatenate(ai_parts) if ai_parts else np.zeros(0, dtype=np.intp)
         bj_a = np.concatenate(bj_parts) if bj_parts else np.zeros(0, dtype=np.intp)
-        ai, bj = ai_a.tolist(), bj_a.tolist()
         A = np.concatenate([ci, ai_a])
         if A.size:
             bc = np.concatenate([self._C[mem], costs[bj_a]])
@@ -260,18 +269,19 @@ class BeliefTree:
         else:
             b_dom = a_dom = np.zeros(0, dtype=bool)
         m = ci.size
-        dom_by_mem = [[] for _ in range(k)]
-        doms_mem = [[] for _ in range(k)]
-        dom_by_cand = [[] for _ in range(k)]
-        doms_cand = [[] for _ in range(k)]
-        for p in np.flatnonzero(b_dom[:m]).tolist():
-            dom_by_mem[ci[p]].append(int(mem[p]))
-        for p in np.flatnonzero(a_dom[:m]).tolist():
-            doms_mem[ci[p]].append(int(mem[p]))
-        for p in np.flatnonzero(b_dom[m:]).tolist():
-            dom_by_cand[ai[p]].append(bj[p])
-        for p in np.flatnonzero(a_dom[m:]).tolist():
-            doms_cand[ai[p]].append(bj[p])
+        # relation lists only for the candidates that have relations
+        dom_by_mem: dict[int, list[int]] = {}
+        doms_mem: dict[int, list[int]] = {}
+        dom_by_cand: dict[int, list[int]] = {}
+        doms_cand: dict[int, list[int]] = {}
+        for rel, first, second, into in ((b_dom[:m], ci, mem, dom_by_mem),
+                                         (a_dom[:m], ci, mem, doms_mem),
+                                         (b_dom[m:], ai_a, bj_a, dom_by_cand),
+                                         (a_dom[m:], ai_a, bj_a, doms_cand)):
+            hit = np.flatnonzero(rel)
+            for i, j in zip(first[hit].tolist(), second[hit].tolist(), strict=True):
+                into.setdefault(i, []).append(j)
+        none: tuple = ()
 
         nodes = self.nodes
         out: list[BeliefNode | None] = [None] * k
@@ -281,14 +291,14 @@ class BeliefTree:
             if not nodes[parent].alive:
                 status[i] = SKIPPED
                 continue
-            if any(nodes[j].alive for j in dom_by_mem[i]) or any(
-                    out[j] is not None and out[j].alive for j in dom_by_cand[i]):
+            if any(nodes[j].alive for j in dom_by_mem.get(i, none)) or any(
+                    out[j] is not None and out[j].alive for j in dom_by_cand.get(i, none)):
                 status[i] = DOMINATED
                 continue
-            for j in doms_mem[i]:
+            for j in doms_mem.get(i, none):
                 if nodes[j].alive:
                     self.prune(j)
-            for j in doms_cand[i]:
+            for j in doms_cand.get(i, none):
                 if out[j] is not None and out[j].alive:
                     self.prune(out[j].id)
             if not nodes[parent].alive:

@@ -303,3 +303,37 @@ def test_append_batch_equals_appending_one_by_one(epsilon, order, batches):
                                                                   b.alive, b.cost)
             assert np.array_equal(a.P, b.P) and np.array_equal(a.Pt, b.Pt)
         assert seq.pruned == bat.pruned
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+@pytest.mark.parametrize("epsilon", [0.0, 1e-3, 0.5])
+def test_compiled_relations_equal_eigenvalue_relations(epsilon):
+    """The compiled Cholesky-based Loewner tests decide like the eigenvalue tests, on
+    random pairs, exact duplicates, scaled copies and small integer matrices with ties."""
+    from bbt import _kernels
+    from bbt.belief import pairwise_relations
+
+    rng = np.random.default_rng(2)
+    K, n = 4000, 4
+    F = rng.standard_normal((K, n, n))
+    P = F @ np.swapaxes(F, 1, 2)
+    Pt = 0.5 * P
+    G = rng.standard_normal((K, n, n)) * rng.choice([0.01, 0.3, 1.0], (K, 1, 1))
+    Pb = P + rng.choice([-1.0, 1.0], (K, 1, 1)) * (G @ np.swapaxes(G, 1, 2))
+    Ptb = 0.5 * Pb
+    Pb[:300], Ptb[:300] = P[:300], Pt[:300]                  # duplicates
+    Pb[300:600] = 1.5 * P[300:600]                           # scaled: a dominates b
+    Ptb[300:600] = 1.5 * Pt[300:600]
+    I = rng.integers(-1, 2, (500, n, n)).astype(float)       # integer matrices with ties
+    P[600:1100] = I @ np.swapaxes(I, 1, 2)
+    J = rng.integers(-1, 2, (500, n, n)).astype(float)
+    Pb[600:1100] = J @ np.swapaxes(J, 1, 2)
+    Pt[600:1100], Ptb[600:1100] = P[600:1100], Pb[600:1100]
+    c = rng.uniform(0, 10, K)
+    cb = np.where(rng.random(K) < 0.5, c, c + rng.normal(0, 1, K))
+    fast = _kernels.pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, 1e-10)
+    slow = pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, 1e-10)
+    for f, s_ in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(f, s_)
+    assert fast[0].sum() > 200 and fast[1].sum() > 200
