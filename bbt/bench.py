@@ -344,6 +344,7 @@ def _timed_targets():
 
     return [
         (Graph, "steer", "steering"),                       # Connect + ObstacleFree + EdgeData
+        (Graph, "steer_many", "steering"),                  # the same for a sample's pairs
         (Propagator, "batch", "propagation"),               # propagate_batch minus chance
         (MonteCarloChance, "probabilities", "chance"),
         (GaussianBoundChance, "probabilities", "chance"),
@@ -351,18 +352,20 @@ def _timed_targets():
         (NearestNeighbors, "nearest", "nearest"),
         (NearestNeighbors, "within", "nearest"),
         (BeliefTree, "append", "append_belief"),            # part of bookkeeping
+        (BeliefTree, "append_batch", "append_belief"),      # the planner's batched form
     ]
 
 
 class TimeShares:
     """Exclusive wall time per category, from ``time.perf_counter`` wrappers.
 
-    :meth:`installed` replaces ``Graph.steer`` (steering: Connect, ObstacleFree and the edge
-    data), ``Propagator.batch`` (the covariance recursion of ``propagate_batch``), the chance
-    evaluators' ``probabilities`` (chance), ``NearestNeighbors.add/nearest/within``
-    (nearest) and ``BeliefTree.append`` (AppendBelief with dominance, reported as a part of
-    bookkeeping) by timing wrappers, and restores the originals on exit.  A nested call is
-    charged to the innermost wrapped function only, so the chance call inside a propagation
+    :meth:`installed` replaces ``Graph.steer/steer_many`` (steering: Connect, ObstacleFree
+    and the edge data), ``Propagator.batch`` (the covariance recursion of
+    ``propagate_batch``), the chance evaluators' ``probabilities`` (chance),
+    ``NearestNeighbors.add/nearest/within`` (nearest) and ``BeliefTree.append/append_batch``
+    (AppendBelief with dominance, reported as a part of bookkeeping) by timing wrappers,
+    and restores the originals on exit.  A nested call is charged to the innermost wrapped
+    function only, so the chance call inside a propagation
     counts as chance and not as propagation.  Bookkeeping is the rest of the run's time
     (queues, sampling, AppendBelief, the planners' loops).
     """
@@ -599,9 +602,42 @@ def bench_planners(configs: Sequence | None = None, seeds: int = 5,
                         f"{'-' if t is None else f'{t:.2f} s'}, run {rec['run_s']:.1f} s")
     results = [_summarize(c, name, p, runs[(str(c), p)], budgets)
                for c, name in chosen for p in names]
-    return {"seeds": seeds, "budgets_s": budgets, "planners": names,
-            "max_samples": max_samples, "max_time_s": max_time,
-            "configs": [str(c) for c, _ in chosen], "skipped": skipped, "results": results}
+    out = {"seeds": seeds, "budgets_s": budgets, "planners": names,
+           "max_samples": max_samples, "max_time_s": max_time,
+           "configs": [str(c) for c, _ in chosen], "skipped": skipped, "results": results}
+    out["paired"] = paired_costs(out)
+    return out
+
+
+def paired_costs(r: dict, reference: str = "bbt") -> list[dict]:
+    """Best cost at each budget, each planner against ``reference`` on the seeds that both
+    have solved by then (the per-planner medians of :func:`_summarize` are over different
+    seed sets).  Per (problem, planner, budget): the number of common seeds, both medians
+    over them, and on how many of them the planner's cost is higher (relative 1e-9)."""
+    by = {(s["problem"], s["planner"]): s for s in r["results"]}
+    out = []
+    for (problem, planner), s in by.items():
+        ref = by.get((problem, reference))
+        if planner == reference or ref is None:
+            continue
+        for b in (f"{x:g}" for x in r["budgets_s"]):
+            mine = {run["seed"]: run["best_cost_at"][b] for run in s["runs"]}
+            theirs = {run["seed"]: run["best_cost_at"][b] for run in ref["runs"]}
+            common = sorted(k for k in mine if mine[k] is not None
+                            and theirs.get(k) is not None)
+            a = [mine[k] for k in common]
+            c = [theirs[k] for k in common]
+            out.append({
+                "problem": problem, "planner": planner, "reference": reference, "budget_s": b,
+                "common_seeds": len(common), "median": _median(a), "reference_median": _median(c),
+                "worse": sum(x > y * (1 + 1e-9) for x, y in zip(a, c, strict=True)),
+                "better": sum(x < y * (1 - 1e-9) for x, y in zip(a, c, strict=True)),
+                "only_planner": sum(1 for k in mine if mine[k] is not None
+                                    and theirs.get(k) is None),
+                "only_reference": sum(1 for k in theirs if theirs[k] is not None
+                                      and mine.get(k) is None),
+            })
+    return out
 
 
 def format_planners(r: dict) -> str:
@@ -640,6 +676,23 @@ def format_planners(r: dict) -> str:
             out.append(f"| {s['problem']} | {s['planner']} | " + " | ".join(
                 pct(d, c) for c in SHARES[:-1]) + f" | {pct(d, 'bookkeeping')} "
                 f"({pct(d, 'append_belief')}) |")
+    paired = r.get("paired") or paired_costs(r)
+    if paired:
+        out += ["", "best cost at each budget on the seeds solved by both (planner vs "
+                f"{paired[0]['reference']}): medians over the common seeds, and on how many "
+                "of them the planner is worse / better; 'only' counts seeds solved by one "
+                "side only", "",
+                "| problem | planner | budget [s] | common seeds | planner median | "
+                "reference median | worse | better | only planner | only reference |",
+                "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        def fmt(v):
+            return "-" if v is None else f"{v:.2f}"
+
+        for p in paired:
+            out.append(f"| {p['problem']} | {p['planner']} | {p['budget_s']} | "
+                       f"{p['common_seeds']} | {fmt(p['median'])} | "
+                       f"{fmt(p['reference_median'])} | {p['worse']} | {p['better']} | "
+                       f"{p['only_planner']} | {p['only_reference']} |")
     for sk in r["skipped"]:
         out.append(f"\nskipped {sk['config']}: {sk['reason']}")
     return "\n".join(out)

@@ -16,6 +16,7 @@ and ``RESULTS.md`` with the command, a table per environment and the validation 
 collision rates) of the plotted solutions.
 
     python experiments/paper_figures.py [--out DIR] [--seeds N] [--time-limit S] [--envs env1,env2]
+                                        [--planners rrbt,bbt,informed]
 """
 
 from __future__ import annotations
@@ -50,8 +51,8 @@ from bbt.plotting import (  # noqa: E402
 from bbt.simulate import simulate_plan  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-PLANNERS = ("rrbt", "bbt")
-COLORS = {"rrbt": "C0", "bbt": "C3"}
+PLANNERS = ("rrbt", "bbt", "informed")      # --planners
+COLORS = {"rrbt": "C0", "bbt": "C3", "informed": "C2"}
 FIG_SEED = 0                 # seed of the belief-tree and solution figures
 SIM_RUNS = 1000              # closed-loop runs to validate a plotted solution
 DRAW_RUNS = 200              # of which drawn
@@ -301,11 +302,13 @@ def markdown_table(rows: dict, limit: float) -> str:
             f"({fmt(q25, '.2f', limit)} – {fmt(q75, '.2f', limit)}) | "
             f"{fmt(r['props'][1], '.0f')} | {fmt(r['first_cost'][1], '.1f')} | "
             f"{fmt(cm, '.1f')} ({fmt(c25, '.1f')} – {fmt(c75, '.1f')}) | {r['rate']:.0f} |")
-    if "rrbt" in rows and "bbt" in rows:
-        a, b = rows["rrbt"], rows["bbt"]
-        lines.append(f"| ratio RRBT/BBT of the medians | | **{ratio(a['time'][1], b['time'][1])}**"
-                     f" | **{ratio(a['props'][1], b['props'][1])}** | | | "
-                     f"{ratio(a['rate'], b['rate'])} |")
+    for num, den in (("rrbt", "bbt"), ("bbt", "informed")):
+        if num in rows and den in rows:
+            a, b = rows[num], rows[den]
+            lines.append(f"| ratio {num.upper()}/{den.upper()} of the medians | | "
+                         f"**{ratio(a['time'][1], b['time'][1])}** | "
+                         f"**{ratio(a['props'][1], b['props'][1])}** | | | "
+                         f"{ratio(a['rate'], b['rate'])} |")
     return "\n".join(lines)
 
 
@@ -539,15 +542,14 @@ def write_results(out: Path, command: str, reports: list[EnvReport], args, elaps
         md += [f"## {rep.env}: `{rep.problem_name}`", ""]
         md += [markdown_table(rep.rows, args.time_limit), ""]
         fr = rep.first
-        if "rrbt" in fr and "bbt" in fr:
-            a, b = fr["rrbt"], fr["bbt"]
-            md += [f"Seed {FIG_SEED}, stopping at the first solution (the tree figure): RRBT "
-                   f"{fmt(a.first_time, '.2f')} s, {a.propagations} propagations, "
-                   f"{a.belief_nodes} belief nodes, {a.samples} samples, cost "
-                   f"{fmt(a.best_cost, '.2f')}; BBT {fmt(b.first_time, '.2f')} s, "
-                   f"{b.propagations} propagations, {b.belief_nodes} belief nodes, "
-                   f"{b.samples} samples, cost {fmt(b.best_cost, '.2f')}.", ""]
-        names = {"trees": "Belief trees at the first solution (RRBT left, BBT right)",
+        if fr:
+            md += [f"Seed {FIG_SEED}, stopping at the first solution (the tree figure): "
+                   + "; ".join(f"{n.upper()} {fmt(a.first_time, '.2f')} s, {a.propagations} "
+                               f"propagations, {a.belief_nodes} belief nodes, {a.samples} "
+                               f"samples, cost {fmt(a.best_cost, '.2f')}"
+                               for n, a in fr.items()) + ".", ""]
+        names = {"trees": "Belief trees at the first solution (left to right: "
+                          + ", ".join(n.upper() for n in PLANNERS) + ")",
                  "first": "BBT's first solution with closed-loop runs",
                  "improved": f"BBT's solution after {args.time_limit:g} s (seed "
                              f"{rep.figures.get('improved_seed')}; its first solution dashed"
@@ -592,12 +594,20 @@ def parse_args(argv=None):
     p.add_argument("--time-limit", type=float, default=10.0,
                    help="seconds per stop='time' run (default 10)")
     p.add_argument("--envs", default="env1,env2", help="comma-separated (default env1,env2)")
+    p.add_argument("--planners", default=",".join(PLANNERS),
+                   help=f"comma-separated, must include bbt (default {','.join(PLANNERS)})")
     p.add_argument("--first-time-cap", type=float, default=300.0,
                    help="time cap of the stop-at-first-solution runs (default 300 s)")
     args = p.parse_args(argv)
     if args.seeds < 1 or not args.time_limit > 0:
         p.error("--seeds must be >= 1 and --time-limit > 0")
     args.env_list = [e.strip() for e in args.envs.split(",") if e.strip()]
+    from bbt.planners import PLANNERS as known
+
+    args.planner_list = tuple(n.strip() for n in args.planners.split(",") if n.strip())
+    bad = [n for n in args.planner_list if n not in known]
+    if bad or "bbt" not in args.planner_list:
+        p.error(f"--planners: unknown {bad} (known: {', '.join(known)}); bbt is required")
     for env in args.env_list:
         if not env_file(env).is_file():
             p.error(f"no problem file {env_file(env)}")
@@ -605,7 +615,9 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
+    global PLANNERS
     args = parse_args(argv)
+    PLANNERS = args.planner_list
     argv = sys.argv[1:] if argv is None else argv
     command = " ".join(["python experiments/paper_figures.py", *map(shlex.quote, argv)])
     out = args.out

@@ -188,3 +188,20 @@ def test_nn_sizes():
     assert bench._nn_sizes(5016) == [10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 5016]
     assert bench._nn_sizes(7) == [7]
     assert np.all(np.diff(bench._nn_sizes(123)) > 0)
+
+
+def test_paired_costs_use_common_seeds_only():
+    def runs(costs):
+        return [{"seed": i, "best_cost_at": {"1": c}} for i, c in enumerate(costs)]
+
+    r = {"budgets_s": [1.0], "results": [
+        {"problem": "p", "planner": "bbt", "runs": runs([10.0, 20.0, None, 5.0])},
+        {"problem": "p", "planner": "informed", "runs": runs([9.0, 30.0, 7.0, None])},
+    ]}
+    (p,) = bench.paired_costs(r)
+    assert (p["planner"], p["reference"], p["budget_s"]) == ("informed", "bbt", "1")
+    assert p["common_seeds"] == 2                      # seeds 0 and 1
+    assert p["median"] == 19.5 and p["reference_median"] == 15.0
+    assert (p["worse"], p["better"], p["only_planner"], p["only_reference"]) == (1, 1, 1, 1)
+    assert "common seeds" in bench.format_planners({**r, "seeds": 4, "skipped": [],
+                                                    "results": [], "paired": [p]})

@@ -34,7 +34,13 @@ Ordering and pruning
 Within a round, the nodes of ``Q_current`` are popped in increasing ``f`` (ties by cost,
 then id) instead of increasing ``c``, and expanded in groups of about ``chunk``
 (node, edge) pairs; ``Terminate`` is checked after every group, so with ``stop="first"`` the
-search ends at the group that found the first solution.  A node with
+search ends at the group that found the first solution.  A new node that is expandable at
+once (``f`` below the contour and ``c_best``) joins the round's priority queue instead of
+waiting in ``Q_next`` (``best_first = True``): a round is then a batched best-first search
+of its contour, not one breadth-first layer.  Measured to the first solution (10 seeds,
+median propagations, BBT / informed): env1 3.01x -> 3.56x, env2 1.37x -> 2.37x, wall map
+0.30x -> 0.53x; the first solutions found this way cost slightly more (env2 median 200.9
+against 192.2), later batches improve them.  A node with
 ``f(n) >= c_best`` (the best solution cost, ``inf`` before the first solution) cannot lead
 to a better solution *in the current graph*: it is not expanded, it leaves the queues and
 is *parked* at its vertex.  Because the round pops in increasing ``f``, the first such node
@@ -66,9 +72,14 @@ others are parked exactly as above.  When no node below the limit is left, ``L``
 to ``(1 + contour) * max(L, f_min)`` (``f_min`` the least ``f`` of the parked nodes with
 ``f < c_best``, kept in a lazily cleaned heap) and the parked nodes below it come back; only
 when none is left is a new batch drawn early (BBT's ``NewBatch`` when ``Q_next`` is empty).
-``NewBatch`` after ``rounds_per_batch`` rounds is unchanged.  Within a contour the search
-is BBT's breadth-first rounds; across contours it is best-first in ``f``, a batched form of
-A*'s f-contours.  Completeness and the exhaustive result are unchanged: ``L`` only
+``NewBatch`` after ``rounds_per_batch`` rounds is unchanged, and until the first solution
+every batch also raises ``L`` once: ``h`` ignores the chance and goal constraints, and where
+the feasible route costs far more than the nominal one (the wall map's detour to the
+sensing strip) the nodes below ``L`` would otherwise keep the search busy batch after batch
+(measured there: 4.8x fewer propagations to the first solution with the per-batch raise;
+BBT / informed without it, layered rounds: env1 2.05x, env2 1.20x, wall 0.06x).
+Within and across contours the search is best-first in ``f`` in batched groups, a batched
+form of A*'s f-contours.  Completeness and the exhaustive result are unchanged: ``L`` only
 postpones nodes, and a run ends only when nothing with ``f < c_best`` is parked.
 ``contour=None`` switches contours off (``L = inf``: plain f-ordered BBT).
 
@@ -357,6 +368,7 @@ class InformedBBT(BeliefPlanner):
     """
 
     name = "informed"
+    best_first = True
 
     def __init__(self, problem, *, informed_sampling: bool | None = None,
                  contour: float | None = DEFAULT_CONTOUR, **kwargs) -> None:
@@ -431,9 +443,12 @@ class InformedBBT(BeliefPlanner):
         if self.contour is None:
             return False
         heap, nodes = self._heap, self.tree.nodes
-        while heap and not self._is_parked(nodes[heap[0][1]]):
+        # drop entries of nodes no longer parked, or that cannot beat c_best (they stay
+        # parked; _revive pushes them again if their h drops)
+        while heap and (not self._is_parked(nodes[heap[0][1]])
+                        or self.useless(nodes[heap[0][1]])):
             heapq.heappop(heap)
-        if not heap or not self._f_test(nodes[heap[0][1]]) < self.best_cost():
+        if not heap:
             return False
         f_min = heap[0][0]
         self.limit_L = max(self.limit_L * (1.0 + self.contour),
@@ -457,6 +472,12 @@ class InformedBBT(BeliefPlanner):
         self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
                          budget=self.term.max_samples)
         self._revive(self.h.update(), q_next)
+        if self.best is None:
+            # Before the first solution the contour also widens with every batch: h ignores
+            # the chance and goal constraints, so when the feasible route runs far above
+            # the nominal one (a detour to localise), the nodes below L would otherwise keep
+            # the search busy batch after batch while L never reaches that route.
+            self._raise_limit(q_next)
         self.report()
 
     def _live(self, queue: dict) -> bool:
@@ -464,37 +485,48 @@ class InformedBBT(BeliefPlanner):
         return any(nodes[i].alive and self._expandable(nodes[i]) for i in queue)
 
     def _round(self, q_current: dict, q_next: dict) -> bool:
-        """Pop ``Q_current`` in increasing ``f``; returns True when ``Terminate`` holds."""
-        nodes = [self.tree.nodes[i] for i in q_current if self.tree.nodes[i].alive]
-        nodes.sort(key=lambda nd: (self.f(nd), nd.cost, nd.id))
+        """Pop ``Q_current`` in increasing ``f``; returns True when ``Terminate`` holds.
+
+        With ``best_first``, nodes created during the round that are expandable (``f`` below
+        the contour and ``c_best``) join the round's priority queue at once instead of
+        waiting for the next round, so a round is a best-first search of its contour.
+        """
+        nodes = self.tree.nodes
+        heap = [(self.f(nd), nd.cost, nd.id) for nd in (nodes[i] for i in q_current)
+                if nd.alive]
+        heapq.heapify(heap)
         out, chunk, reexpand = self.graph.out, self.settings.chunk, self.settings.reexpand
-        i = 0
-        while i < len(nodes):
+        while heap:
             group: list[BeliefNode] = []
             pairs = 0
-            while i < len(nodes) and pairs < chunk:
-                nd = nodes[i]
+            while heap and pairs < chunk:
+                nd = nodes[heap[0][2]]
                 if not nd.alive:
-                    i += 1
+                    heapq.heappop(heap)
                     continue
                 if not self._expandable(nd):
                     break
+                heapq.heappop(heap)
                 group.append(nd)
                 pairs += len(out[nd.vertex]) - (0 if reexpand else nd.expanded)
-                i += 1
             if not group:
                 break
             for nd in group:
                 self._unpark(nd)
             for new in self.expand(group):
-                q_next[new.id] = None
+                if self.best_first and self._expandable(new):
+                    heapq.heappush(heap, (self.f(new), new.cost, new.id))
+                else:
+                    q_next[new.id] = None
             if self.should_stop():
+                for _, _, nid in heap:       # keep the unexpanded nodes queued
+                    q_next[nid] = None
                 return True
         # The rest cannot beat c_best (or lies beyond the contour) in the current graph:
         # "Q_current exhausted".
-        for nd in nodes[i:]:
-            if nd.alive:
-                self._park(nd)
+        for _, _, nid in heap:
+            if nodes[nid].alive:
+                self._park(nodes[nid])
         return False
 
     def _run(self) -> None:
