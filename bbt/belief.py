@@ -222,7 +222,10 @@ class BeliefTree:
         added (``ADDED``) otherwise, pruning every node it dominates with its descendants.
         All dominance tests -- candidates against the nodes already at their vertex, and
         candidates against earlier candidates at the same vertex -- are evaluated in one
-        vectorised call before the sequential pass, which then only reads booleans.
+        vectorised call before the sequential pass, which then only reads booleans (with
+        Numba, by the compiled Cholesky tests of :mod:`bbt._kernels`, which decide like the
+        eigenvalue tests of :func:`pairwise_relations` except within round-off of the
+        boundary).
 
         Returns ``(nodes, status)``: the new node or None per candidate, and an int array.
         """

@@ -16,8 +16,9 @@ these five add up to all propagations.  ``repeat`` counts, among them, the pairs
 been propagated before (only with ``reexpand``; they reproduce a result already in the tree
 or already rejected, so they fall under ``dominated`` or ``chance``).
 
-It also records samples, vertices, alive nodes and time to the first solution, and (schedule
-sensitivity) BBT's propagations for other batch sizes ``m`` and rounds per batch ``k``.
+It also records samples, vertices, alive nodes and time to the first solution, (schedule
+sensitivity) BBT's propagations for other batch sizes ``m`` and rounds per batch ``k``, and
+(same samples) BBT given, in one batch, exactly the samples RRBT had at its first solution.
 Propagation counts are deterministic; times are wall clock on a shared machine.
 
     python experiments/work_accounting.py [--seeds 5] [--envs env1,env2] [--out FILE]
@@ -144,6 +145,29 @@ def main(argv=None) -> int:
                          f"{rrbt / med(rs, 'propagations'):.2f}x | {med(rs, 'samples'):.0f} | "
                          f"{med(rs, 'time_s'):.3f} |")
             print(f"{env} m={m} k={k}: {lines[-1]}", flush=True)
+        # Same samples: BBT gets exactly the samples RRBT had at its first solution, in
+        # one batch, and searches them in rounds until its first solution.
+        lines += ["", f"Same samples on {env}: BBT with one batch of exactly the samples RRBT "
+                  "had drawn at its first solution (`batch_size` = that count, rounds until "
+                  "the solution); this isolates the search schedule from the sampling "
+                  "schedule.", "",
+                  "| seed | RRBT samples | RRBT propagations | BBT propagations, same samples "
+                  "| RRBT/BBT |", "|---:|---:|---:|---:|---:|"]
+        ratios = []
+        for seed in seeds:
+            r = account(problem, pc, "rrbt", seed)
+            b = account(problem, pc, "bbt", seed, batch_size=r["samples"],
+                        rounds_per_batch=10**6)
+            ok = r["solved"] and b["solved"] and b["samples"] == r["samples"]
+            ratio_s = r["propagations"] / b["propagations"] if ok else float("nan")
+            ratios.append(ratio_s)
+            lines.append(f"| {seed} | {r['samples']} | {r['propagations']} | "
+                         f"{b['propagations'] if b['solved'] else '-'} | {ratio_s:.2f}x |")
+        good = [x for x in ratios if x == x]
+        if good:
+            lines.append(f"| median | | | | {statistics.median(good):.2f}x |")
+            print(f"{env} same samples: median RRBT/BBT {statistics.median(good):.2f}x",
+                  flush=True)
         lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")

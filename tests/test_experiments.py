@@ -43,3 +43,24 @@ def test_experiment_plans_and_validates(path):
         # sampling error of a covariance estimate from RUNS runs, entrywise (Wishart)
         sd = np.sqrt((pred ** 2 + np.outer(np.diag(pred), np.diag(pred))) / RUNS)
         assert np.all(np.abs(emp - pred) <= 5 * sd + 1e-3 * np.abs(pred).max()), (path.name, k)
+
+
+@pytest.mark.parametrize("reexpand", [False, True])
+def test_work_accounting_outcomes_add_up(reexpand):
+    """experiments/work_accounting.py: every propagation has exactly one outcome, and the
+    repeated pairs exist only with the literal re-expansion."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "work_accounting.py"
+    spec = importlib.util.spec_from_file_location("work_accounting", path)
+    wa = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(wa)
+    problem, pc = load_problem(path.parent / "single_integrator_wall.toml")
+    for planner in ("bbt", "rrbt"):
+        r = wa.account(problem, pc, planner, 0, reexpand=reexpand)
+        assert r["solved"]
+        parts = [r[k] for k in ("chance", "dominated", "skipped", "pruned", "kept")]
+        assert all(p >= 0 for p in parts) and sum(parts) == r["propagations"]
+        assert r["kept"] == r["alive_nodes"] - 1          # the root is not a propagation
+        assert (r["repeat"] > 0) == reexpand
+        assert r["repeat"] <= r["dominated"] + r["chance"]
