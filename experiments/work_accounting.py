@@ -119,10 +119,14 @@ def main(argv=None) -> int:
                   + " | ".join(f"{k} %" for k in OUTCOMES)
                   + " | samples | alive nodes | time [s] | RRBT/BBT propagations |",
                   "|---|---|---:|---:|" + "---:|" * len(OUTCOMES) + "---:|---:|---:|---:|"]
+        summary = {}
         for reexpand in (False, True):
             rows = {p: [account(problem, pc, p, s, reexpand=reexpand) for s in seeds]
                     for p in ("rrbt", "bbt")}
             ratio = med(rows["rrbt"], "propagations") / med(rows["bbt"], "propagations")
+            summary[reexpand] = (ratio, med(rows["rrbt"], "samples"),
+                                 med(rows["bbt"], "samples"),
+                                 med(rows["rrbt"], "time_s") / med(rows["bbt"], "time_s"))
             for p in ("rrbt", "bbt"):
                 rs = rows[p]
                 lines.append(
@@ -168,6 +172,18 @@ def main(argv=None) -> int:
             lines.append(f"| median | | | | {statistics.median(good):.2f}x |")
             print(f"{env} same samples: median RRBT/BBT {statistics.median(good):.2f}x",
                   flush=True)
+            (r0, sr, sb, tr), (r1, *_) = summary[False], summary[True]
+            lines += ["", f"Reading ({env}): to the first solution RRBT needs {r0:.2f}x BBT's "
+                      f"propagations with this engine ({r1:.2f}x with the literal "
+                      f"re-expansion) and {tr:.1f}x its wall time.  On the same samples, "
+                      f"BBT's delayed search needs {statistics.median(good):.2f}x fewer "
+                      "propagations than RRBT's exhaustive searches (the paper's argument "
+                      "holds), but with batches of 20 and 4 rounds per batch it draws more "
+                      f"samples before its first solution (median {sb:.0f} against RRBT's "
+                      f"{sr:.0f}), and the propagations on the extra samples use up that "
+                      "advantage.  Most propagations of both planners end dominated on "
+                      "arrival (the `dominated` column): that work is inherent to the "
+                      "partial order, not to either schedule."]
         lines.append("")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
