@@ -94,6 +94,15 @@ def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, y
 _mc_tail_counts_jit = _njit(_mc_tail_counts)
 
 
+def _boxes(env) -> np.ndarray:
+    """The environment's box obstacles as a contiguous (B, 4) array (cached on ``env``)."""
+    boxes = getattr(env, "_kernel_boxes", None)
+    if boxes is None:
+        boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx], dtype=float).reshape(-1, 4)
+        env._kernel_boxes = boxes
+    return boxes
+
+
 def mc_tail_counts(env, mu, l11, l21, l22, start, limit, z0, z1):
     """Compiled Monte Carlo ``(hit counts, points tested)`` per step, or None when the kernel
     cannot serve ``env`` (Numba unavailable, or non-convex obstacles, which need shapely)."""
@@ -101,7 +110,7 @@ def mc_tail_counts(env, mu, l11, l21, l22, start, limit, z0, z1):
         return None
     geo = getattr(env, "_kernel_geometry", None)
     if geo is None:
-        boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx]).reshape(-1, 4)
+        boxes = _boxes(env)
         if env._gen_idx.size:
             gen_bbox = np.ascontiguousarray(env._obs_bbox[env._gen_idx])
             gen_start = np.asarray(env._gen_start, dtype=np.int64)
@@ -296,12 +305,13 @@ def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled
 _shifted_pd_jit = _njit(_shifted_pd)
 
 
-def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cover - compiled
-    """Compiled twin of :func:`bbt.belief.pairwise_relations` for aligned pair stacks: the
-    same cost, diagonal and slack tests; the Loewner tests ``lambda_min(D) >= -slack`` and
-    ``lambda_max(D) <= slack`` by Cholesky factorisations of ``D + slack I`` and
-    ``slack I - D`` (see :func:`_shifted_pd`) instead of eigenvalues."""
-    K = c.shape[0]
+def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol):  # pragma: no cover
+    """Compiled twin of :func:`bbt.belief.pairwise_relations` for the pairs
+    ``(a, b) = (node ia[p] of (c, P, Pt), node ib[p] of (cb, Pb, Ptb))``, indexed so that
+    nothing is gathered: the same cost, diagonal and slack tests; the Loewner tests
+    ``lambda_min(D) >= -slack`` and ``lambda_max(D) <= slack`` by Cholesky factorisations of
+    ``D + slack I`` and ``slack I - D`` (see :func:`_shifted_pd`) instead of eigenvalues."""
+    K = ia.shape[0]
     n = P.shape[1]
     theirs = np.zeros(K, dtype=np.bool_)
     ours = np.zeros(K, dtype=np.bool_)
@@ -309,8 +319,10 @@ def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cove
     DT = np.empty((n, n))
     L = np.empty((n, n))
     for p in range(K):
-        th = cb[p] <= c[p] + tol * max(abs(c[p]), 1.0)
-        ou = c[p] <= cb[p] + tol * max(abs(cb[p]), 1.0)
+        u = ia[p]
+        w = ib[p]
+        th = cb[w] <= c[u] + tol * max(abs(c[u]), 1.0)
+        ou = c[u] <= cb[w] + tol * max(abs(cb[w]), 1.0)
         if not (th or ou):
             continue
         sa = 0.0
@@ -318,15 +330,15 @@ def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cove
         ta = 0.0
         tb = 0.0
         for a in range(n):
-            sa = max(sa, abs(P[p, a, a]))
-            sb = max(sb, abs(Pb[p, a, a]))
-            ta = max(ta, abs(Pt[p, a, a]))
-            tb = max(tb, abs(Ptb[p, a, a]))
+            sa = max(sa, abs(P[u, a, a]))
+            sb = max(sb, abs(Pb[w, a, a]))
+            ta = max(ta, abs(Pt[u, a, a]))
+            tb = max(tb, abs(Ptb[w, a, a]))
         sP = epsilon + tol * max(max(sb, sa), 1e-300)
         sT = epsilon + tol * max(max(tb, ta), 1e-300)
         for a in range(n):
-            dp = P[p, a, a] - Pb[p, a, a]
-            dt = Pt[p, a, a] - Ptb[p, a, a]
+            dp = P[u, a, a] - Pb[w, a, a]
+            dt = Pt[u, a, a] - Ptb[w, a, a]
             if not (dp >= -sP and dt >= -sT):
                 th = False
             if not (dp <= sP and dt <= sT):
@@ -335,8 +347,8 @@ def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cove
             continue
         for a in range(n):
             for b in range(n):
-                DP[a, b] = P[p, a, b] - Pb[p, a, b]
-                DT[a, b] = Pt[p, a, b] - Ptb[p, a, b]
+                DP[a, b] = P[u, a, b] - Pb[w, a, b]
+                DT[a, b] = Pt[u, a, b] - Ptb[w, a, b]
         if th:
             th = _shifted_pd_jit(DP, 1.0, sP, L) and _shifted_pd_jit(DT, 1.0, sT, L)
         if ou:
@@ -349,14 +361,18 @@ def _pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):  # pragma: no cove
 _pairwise_relations_jit = _njit(_pairwise_relations)
 
 
-def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol):
-    """Compiled ``(b_dom_a, a_dom_b)`` for aligned pair stacks, or None without Numba."""
+def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None):
+    """Compiled ``(b_dom_a, a_dom_b)`` for the pairs ``(ia[p], ib[p])`` (default: aligned
+    stacks, ``ia = ib = arange``), or None without Numba."""
     if _pairwise_relations_jit is None:
         return None
+    if ia is None:
+        ia = ib = np.arange(np.shape(c)[0])
     return _pairwise_relations_jit(
         np.ascontiguousarray(c, dtype=float), np.ascontiguousarray(P, dtype=float),
-        np.ascontiguousarray(Pt, dtype=float), np.ascontiguousarray(cb, dtype=float),
-        np.ascontiguousarray(Pb, dtype=float), np.ascontiguousarray(Ptb, dtype=float),
+        np.ascontiguousarray(Pt, dtype=float), np.asarray(ia, dtype=np.int64),
+        np.ascontiguousarray(cb, dtype=float), np.ascontiguousarray(Pb, dtype=float),
+        np.ascontiguousarray(Ptb, dtype=float), np.asarray(ib, dtype=np.int64),
         float(epsilon), float(tol))
 
 
@@ -394,10 +410,27 @@ def box_clearance(env, points):
     axis-aligned boxes, or None (Numba unavailable, or other obstacles)."""
     if _box_clearance_jit is None or env._gen_idx.size or env._ncv_idx.size:
         return None
-    boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx]).reshape(-1, 4)
+    boxes = _boxes(env)
     return _box_clearance_jit(np.ascontiguousarray(points[:, 0]),
                               np.ascontiguousarray(points[:, 1]), float(env._xmin),
                               float(env._xmax), float(env._ymin), float(env._ymax), boxes)
+
+
+def _slab(p, d, lo, hi, t0, t1):  # pragma: no cover - compiled
+    """Clip the parameter interval ``[t0, t1]`` of ``p + t d`` to the slab ``lo <= . <= hi``;
+    an empty result has ``t0 > t1``."""
+    if d == 0.0:
+        if p < lo or p > hi:
+            return 1.0, 0.0
+        return t0, t1
+    ta = (lo - p) / d
+    tb = (hi - p) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+_slab_jit = _njit(_slab)
 
 
 def _segments_hit_boxes(P, starts, ends, boxes):  # pragma: no cover - compiled
@@ -421,38 +454,12 @@ def _segments_hit_boxes(P, starts, ends, boxes):  # pragma: no cover - compiled
                 dx = 0.0
                 dy = 0.0
             for j in range(nb):
-                t0 = 0.0
-                t1 = 1.0
-                ok = True
-                # x slab
-                if dx == 0.0:
-                    if x0 < boxes[j, 0] or x0 > boxes[j, 2]:
-                        ok = False
-                else:
-                    ta = (boxes[j, 0] - x0) / dx
-                    tb = (boxes[j, 2] - x0) / dx
-                    if ta > tb:
-                        ta, tb = tb, ta
-                    t0 = max(t0, ta)
-                    t1 = min(t1, tb)
-                    if t0 > t1:
-                        ok = False
-                if ok:
-                    if dy == 0.0:
-                        if y0 < boxes[j, 1] or y0 > boxes[j, 3]:
-                            ok = False
-                    else:
-                        ta = (boxes[j, 1] - y0) / dy
-                        tb = (boxes[j, 3] - y0) / dy
-                        if ta > tb:
-                            ta, tb = tb, ta
-                        t0 = max(t0, ta)
-                        t1 = min(t1, tb)
-                        if t0 > t1:
-                            ok = False
-                if ok:
-                    hit = True
-                    break
+                t0, t1 = _slab_jit(x0, dx, boxes[j, 0], boxes[j, 2], 0.0, 1.0)
+                if t0 <= t1:
+                    t0, t1 = _slab_jit(y0, dy, boxes[j, 1], boxes[j, 3], t0, t1)
+                    if t0 <= t1:
+                        hit = True
+                        break
             if hit:
                 break
         out[i] = hit
@@ -466,7 +473,6 @@ def polylines_hit_boxes(env, P, starts, ends):
     """Compiled "does polyline i meet an obstacle" for box-only maps, or None."""
     if _segments_hit_boxes_jit is None or env._gen_idx.size or env._ncv_idx.size:
         return None
-    boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx]).reshape(-1, 4)
     return _segments_hit_boxes_jit(np.ascontiguousarray(P, dtype=float),
                                    np.asarray(starts, dtype=np.int64),
-                                   np.asarray(ends, dtype=np.int64), boxes)
+                                   np.asarray(ends, dtype=np.int64), _boxes(env))

@@ -253,38 +253,45 @@ class BeliefTree:
                 bj_parts.append(grp[jj])
         ai_a = np.concatenate(ai_parts) if ai_parts else np.zeros(0, dtype=np.intp)
         bj_a = np.concatenate(bj_parts) if bj_parts else np.zeros(0, dtype=np.intp)
-        A = np.concatenate([ci, ai_a])
-        if A.size:
-            bc = np.concatenate([self._C[mem], costs[bj_a]])
-            bP = np.concatenate([self._Pa[mem], Ps[bj_a]])
-            bPt = np.concatenate([self._Pta[mem], Pts[bj_a]])
-            if self.order == "cost":
+        # (b dominates a, a dominates b) for the pairs (candidate, member) and (candidate,
+        # earlier candidate)
+        rels = []
+        for ia, ib, cb, Pb, Ptb in ((ci, mem, self._C, self._Pa, self._Pta),
+                                    (ai_a, bj_a, costs, Ps, Pts)):
+            if ia.size == 0:
+                rels.append((np.zeros(0, dtype=bool), np.zeros(0, dtype=bool)))
+            elif self.order == "cost":
                 # Ablation: a total order on cost alone, one node per vertex (what planners
                 # without the partial order of beliefs do).
-                b_dom = bc <= costs[A] + tol * np.maximum(np.abs(costs[A]), 1.0)
-                a_dom = ~b_dom
+                b_dom = cb[ib] <= costs[ia] + tol * np.maximum(np.abs(costs[ia]), 1.0)
+                rels.append((b_dom, ~b_dom))
             else:
-                rel = _kernels.pairwise_relations(costs[A], Ps[A], Pts[A], bc, bP, bPt,
-                                                  eps, tol)
+                rel = _kernels.pairwise_relations(costs, Ps, Pts, cb, Pb, Ptb, eps, tol,
+                                                  ia=ia, ib=ib)
                 if rel is None:
-                    rel = pairwise_relations(costs[A], Ps[A], Pts[A], bc, bP, bPt, eps, tol)
-                b_dom, a_dom = rel
-        else:
-            b_dom = a_dom = np.zeros(0, dtype=bool)
-        m = ci.size
-        # relation lists only for the candidates that have relations
-        dom_by_mem: dict[int, list[int]] = {}
-        doms_mem: dict[int, list[int]] = {}
-        dom_by_cand: dict[int, list[int]] = {}
-        doms_cand: dict[int, list[int]] = {}
-        for rel, first, second, into in ((b_dom[:m], ci, mem, dom_by_mem),
-                                         (a_dom[:m], ci, mem, doms_mem),
-                                         (b_dom[m:], ai_a, bj_a, dom_by_cand),
-                                         (a_dom[m:], ai_a, bj_a, doms_cand)):
-            hit = np.flatnonzero(rel)
-            for i, j in zip(first[hit].tolist(), second[hit].tolist(), strict=True):
-                into.setdefault(i, []).append(j)
-        none: tuple = ()
+                    rel = pairwise_relations(costs[ia], Ps[ia], Pts[ia], cb[ib], Pb[ib],
+                                             Ptb[ib], eps, tol)
+                rels.append(rel)
+        (bm, am), (bc_, ac_) = rels
+
+        def per_candidate(mask, first, second):
+            """For each candidate the list of ``second[p]`` over the pairs ``p`` with
+            ``mask[p]`` and ``first[p]`` = that candidate (slices of one sorted list)."""
+            hit = np.flatnonzero(mask)
+            if hit.size == 0:
+                return None
+            f = first[hit]
+            o = np.argsort(f, kind="stable")
+            vals = second[hit][o].tolist()
+            cut = np.searchsorted(f[o], np.arange(k + 1)).tolist()
+            return [vals[cut[i]:cut[i + 1]] for i in range(k)]
+
+        # relation lists: dominated by members / dominates members / by and over candidates
+        none: list = [()] * k
+        dom_by_mem = per_candidate(bm, ci, mem) or none
+        doms_mem = per_candidate(am, ci, mem) or none
+        dom_by_cand = per_candidate(bc_, ai_a, bj_a) or none
+        doms_cand = per_candidate(ac_, ai_a, bj_a) or none
 
         nodes = self.nodes
         out: list[BeliefNode | None] = [None] * k
@@ -294,14 +301,14 @@ class BeliefTree:
             if not nodes[parent].alive:
                 status[i] = SKIPPED
                 continue
-            if any(nodes[j].alive for j in dom_by_mem.get(i, none)) or any(
-                    out[j] is not None and out[j].alive for j in dom_by_cand.get(i, none)):
+            if any(nodes[j].alive for j in dom_by_mem[i]) or any(
+                    out[j] is not None and out[j].alive for j in dom_by_cand[i]):
                 status[i] = DOMINATED
                 continue
-            for j in doms_mem.get(i, none):
+            for j in doms_mem[i]:
                 if nodes[j].alive:
                     self.prune(j)
-            for j in doms_cand.get(i, none):
+            for j in doms_cand[i]:
                 if out[j] is not None and out[j].alive:
                     self.prune(out[j].id)
             if not nodes[parent].alive:
