@@ -15,7 +15,7 @@ import os
 import numpy as np
 
 __all__ = ["ENABLED", "box_clearance", "mc_tail_counts", "pairwise_relations",
-           "polylines_hit_boxes", "propagate_time_invariant"]
+           "polylines_hit_boxes", "propagate_time_invariant", "warm_up"]
 
 
 def _numba_wanted() -> bool:
@@ -476,3 +476,28 @@ def polylines_hit_boxes(env, P, starts, ends):
     return _segments_hit_boxes_jit(np.ascontiguousarray(P, dtype=float),
                                    np.asarray(starts, dtype=np.int64),
                                    np.asarray(ends, dtype=np.int64), _boxes(env))
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) every kernel once on tiny inputs, so that a planner's clock does not
+    include loading the compiled code: :class:`bbt.planners.base.BeliefPlanner` calls this
+    while it is constructed.  Does nothing after the first call or without Numba."""
+    global _warm
+    if _warm or not ENABLED:
+        return
+    _warm = True
+    z = np.zeros(1)
+    box = np.array([[0.0, 0.0, 1.0, 1.0]])
+    _mc_tail_counts_jit(z, z, z + 1, z, z + 1, np.zeros(1, np.int64), np.ones(1, np.int64),
+                        z, z, -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)),
+                        np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0), 0.0)
+    eye = np.eye(2)[None]
+    _propagate_ti_jit(eye, 0.5 * eye, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)),
+                      np.ones(1), 1.0, True, 0, 1, eye[0], eye[0], eye[0], eye[0])
+    idx = np.zeros(1, np.int64)
+    _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10)
+    _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
+    _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)

@@ -192,12 +192,15 @@ def propagate_batch(
     if margin:
         depth = np.full((N, Tmax + 1), np.inf)
         out_var = np.array([e.out_var for e in sorted_edges], dtype=float)[:, None, None]
-    for j, e in enumerate(sorted_edges):
-        noise_var[j, : e.T + 1] = e.noise_var
-        pos[j, : e.T + 1] = e.pos
-        clear[j, : e.T + 1] = e.clearance
-        if margin:
-            depth[j, : e.T + 1] = e.depth
+    # scatter the per-edge arrays (edge j fills row j, columns 0..T_j) in one call each
+    lens = Ts_sorted + 1
+    rows = np.repeat(np.arange(N), lens)
+    cols = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
+    noise_var[rows, cols] = np.concatenate([e.noise_var for e in sorted_edges])
+    pos[rows, cols] = np.concatenate([e.pos for e in sorted_edges])
+    clear[rows, cols] = np.concatenate([e.clearance for e in sorted_edges])
+    if margin:
+        depth[rows, cols] = np.concatenate([e.depth for e in sorted_edges])
     # The constant-gain fast path needs one gain for the whole batch.
     K0 = sorted_edges[0].K
     tv = not all(e.time_invariant and (e.K is K0 or np.array_equal(e.K, K0))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bbt import _kernels
 from bbt.belief import DOMINATED, BeliefNode, BeliefTree
 from bbt.graph import Graph, Sampler
 from bbt.propagation import REASONS, Propagator
@@ -118,6 +119,7 @@ class BeliefPlanner:
     def __init__(self, problem, *, seed: int = 0, termination: Termination | None = None,
                  settings: PlannerSettings | None = None, steering=None,
                  progress=None) -> None:
+        _kernels.warm_up()      # load the compiled kernels before any clock runs
         self.problem = problem
         self.progress = progress
         self.seed = int(seed)
