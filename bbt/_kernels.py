@@ -176,12 +176,13 @@ def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
                     for q in range(n):
                         s += A[a, q] * Pt[q, b]
                     tmp[a, b] = s
-            for a in range(n):
-                for b in range(n):
+            for a in range(n):          # symmetric: upper triangle, then mirror
+                for b in range(a, n):
                     s = 0.0
                     for q in range(n):
                         s += tmp[a, q] * A[b, q]
                     Pm[a, b] = s + GG[a, b]
+                    Pm[b, a] = Pm[a, b]
             # M = Acl Ph Acl'
             for a in range(n):
                 for b in range(n):
@@ -190,11 +191,12 @@ def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
                         s += Acl[a, q] * Ph[q, b]
                     tmp[a, b] = s
             for a in range(n):
-                for b in range(n):
+                for b in range(a, n):
                     s = 0.0
                     for q in range(n):
                         s += tmp[a, q] * Acl[b, q]
                     M[a, b] = s
+                    M[b, a] = s
             var = noise_var[i, k + 1]
             if use_margin:
                 sa = M[p0, p0] + Pm[p0, p0]
