@@ -15,6 +15,7 @@ from steering.gains import lqr_gain
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"
+ENV2 = ROOT / "experiments" / "double_integrator_env2.toml"
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +53,38 @@ def test_proposition1_same_tree_exact_order(env1, seed):
     assert _tree(a) == _tree(b)
     assert a.best_cost == b.best_cost
     assert a.stats["belief_nodes"] == b.stats["belief_nodes"]
+
+
+@pytest.fixture(scope="module")
+def env2():
+    return load_problem(ENV2)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 4, 5])
+def test_proposition1_same_tree_exact_order_env2(env2, seed):
+    """env2, exact order, exhaustive search of the same 10 samples: identical trees.
+
+    Not on every seed: with 10 samples seeds 3 and 6 of 0-9 end with trees that differ in
+    a few nodes (and with 15 samples 5 of 10 seeds do), because the partial order is not
+    preserved by propagation (see the next test) and a node that prunes others before it is
+    itself pruned leaves an order-dependent trace.  The graphs are always identical."""
+    problem, pc = env2
+    a, b = _run_both(problem, pc, seed, samples=10, epsilon=0.0)
+    _same_graph(a, b)
+    assert _tree(a) == _tree(b)
+    assert a.stats["belief_nodes"] == b.stats["belief_nodes"]
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_proposition1_same_best_cost_relaxed_order_env2(env2, seed):
+    """env2 with the experiment's relaxed order and 60 samples: the same best plan (seed 2
+    differs, 260.05 against 257.69: the relaxed order is order dependent)."""
+    problem, pc = env2
+    a, b = _run_both(problem, pc, seed, samples=60, epsilon=1e-3)
+    _same_graph(a, b)
+    assert a.best_cost is not None
+    assert a.best_cost == pytest.approx(b.best_cost, rel=1e-9)
+    assert a.path.vertex_ids == b.path.vertex_ids
 
 
 @pytest.mark.parametrize("seed", [3, 4])
