@@ -130,6 +130,28 @@ def mc_tail_counts(env, mu, l11, l21, l22, start, limit, z0, z1):
         np.asarray(start, dtype=np.int64), np.asarray(limit, dtype=np.int64), z0, z1, *geo)
 
 
+def _congruence(X, S, add, tmp, out):  # pragma: no cover - compiled
+    """``out = X S X' + add`` for symmetric ``S`` and ``add``: ``tmp = X S``, then the
+    upper triangle of ``tmp X' + add``, mirrored."""
+    n = X.shape[0]
+    for a in range(n):
+        for b in range(n):
+            s = 0.0
+            for q in range(n):
+                s += X[a, q] * S[q, b]
+            tmp[a, b] = s
+    for a in range(n):
+        for b in range(a, n):
+            s = 0.0
+            for q in range(n):
+                s += tmp[a, q] * X[b, q]
+            out[a, b] = s + add[a, b]
+            out[b, a] = out[a, b]
+
+
+_congruence_jit = _njit(_congruence)
+
+
 def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
                   A, Acl, GG, KRK):  # pragma: no cover - compiled
     """The covariance recursion of :func:`bbt.propagation.propagate_batch` for constant
@@ -157,6 +179,7 @@ def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
     M = np.empty((n, n))
     L = np.empty((n, n))
     X = np.empty((n, n))
+    zero = np.zeros((n, n))
     for i in range(N):
         for a in range(n):
             for b in range(n):
@@ -169,34 +192,8 @@ def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
                 for b in range(n):
                     c += Ph[a, b] * KRK[b, a]
             fb[i] += c
-            # Pm = A Pt A' + GG
-            for a in range(n):
-                for b in range(n):
-                    s = 0.0
-                    for q in range(n):
-                        s += A[a, q] * Pt[q, b]
-                    tmp[a, b] = s
-            for a in range(n):          # symmetric: upper triangle, then mirror
-                for b in range(a, n):
-                    s = 0.0
-                    for q in range(n):
-                        s += tmp[a, q] * A[b, q]
-                    Pm[a, b] = s + GG[a, b]
-                    Pm[b, a] = Pm[a, b]
-            # M = Acl Ph Acl'
-            for a in range(n):
-                for b in range(n):
-                    s = 0.0
-                    for q in range(n):
-                        s += Acl[a, q] * Ph[q, b]
-                    tmp[a, b] = s
-            for a in range(n):
-                for b in range(a, n):
-                    s = 0.0
-                    for q in range(n):
-                        s += tmp[a, q] * Acl[b, q]
-                    M[a, b] = s
-                    M[b, a] = s
+            _congruence_jit(A, Pt, GG, tmp, Pm)             # Pm = A P~ A' + G G'
+            _congruence_jit(Acl, Ph, zero, tmp, M)          # M = Acl P^ Acl'
             var = noise_var[i, k + 1]
             if use_margin:
                 sa = M[p0, p0] + Pm[p0, p0]
