@@ -538,3 +538,39 @@ def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_
         ref = p.reference(P0[i], Pt0[i], e)
         assert_close(fast.P[i], ref.P[-1])
         assert_close(fast.Pt[i], ref.Pt[-1])
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+def test_compiled_recursion_generic_dimension_equals_numpy(monkeypatch, info_env):
+    """The generic-dimension kernel (here n = 2, the single integrator; the double
+    integrator runs the n = 4 specialisation) against the NumPy batched path."""
+    from bbt import _kernels
+    from bbt.models.linear import single_integrator
+
+    m = single_integrator()
+    st_ = ClosedFormLinear(m, R=np.eye(2), Q=np.eye(2))
+    g = Graph(st_, info_env, m, Sampler(-np.ones(2), np.ones(2), info_env, m.position, seed=0))
+    rng = np.random.default_rng(3)
+    edges = []
+    while len(edges) < 12:
+        steered = g.steer(rng.uniform(-1, 1, 2), rng.uniform(1, 6, 2))
+        if steered is not None:
+            edges.append(steered[1])
+    starts = [random_start(rng, n=2, scale=rng.choice([0.01, 0.1, 1.0])) for _ in edges]
+    P0 = np.stack([s[0] for s in starts])
+    Pt0 = np.stack([s[1] for s in starts])
+    p = Propagator(m, np.eye(2), MonteCarloChance(info_env, 0.05, samples=300, seed=0),
+                   margin_sigma=1.0)
+    calls = []
+    kernel = _kernels.propagate_time_invariant
+    monkeypatch.setattr(_kernels, "propagate_time_invariant",
+                        lambda *a, **k: calls.append(1) or kernel(*a, **k))
+    fast = p.batch(P0, Pt0, edges)
+    assert calls
+    monkeypatch.setattr(_kernels, "propagate_time_invariant", lambda *a, **k: None)
+    slow = p.batch(P0, Pt0, edges)
+    assert_close(fast.P, slow.P)
+    assert_close(fast.Pt, slow.Pt)
+    np.testing.assert_allclose(fast.cost, slow.cost, rtol=1e-12)
+    np.testing.assert_array_equal(fast.reason, slow.reason)
