@@ -25,7 +25,7 @@ import numpy as np
 from bbt import _kernels
 
 __all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates",
-           "dominance_relations", "pairwise_relations", "ADDED", "DOMINATED", "SKIPPED"]
+           "pairwise_relations", "ADDED", "DOMINATED", "SKIPPED"]
 
 # status of a candidate in BeliefTree.append_batch
 SKIPPED, DOMINATED, ADDED = 0, 1, 2
@@ -99,18 +99,6 @@ def pairwise_relations(c, P, Pt, costs, Ps, Pts, epsilon=0.0, tol=1e-10):
         theirs[idx] &= lo_ok
         ours[idx] &= hi_ok
     return theirs, ours
-
-
-def dominance_relations(costs, Ps, Pts, c, P, Pt, epsilon=0.0, tol=1e-10):
-    """Both dominance relations between one node ``(c, P, Pt)`` and stacked nodes at once.
-
-    Returns ``(theirs, ours)``: ``theirs[i]`` when stacked node ``i`` dominates the single
-    node, ``ours[i]`` when the single node dominates node ``i`` (see
-    :func:`pairwise_relations`).
-    """
-    costs = np.asarray(costs, dtype=float)
-    return pairwise_relations(np.full(costs.shape, float(c)), P, Pt, costs, Ps, Pts,
-                              epsilon, tol)
 
 
 @lru_cache(maxsize=512)

@@ -505,22 +505,11 @@ def test_propagated_covariances_are_psd(prop, model, steer, case):
     assert res.cost[0] >= e.cost - 1e-12
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
-                    reason="numba not available")
-@pytest.mark.parametrize("margin", [0.0, 1.0])
-def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_env,
-                                                       closed_form_edges, margin):
-    """The Numba kernel of the constant-gain recursion against the NumPy batched path and
-    the per-pair reference, with and without the conservative sensing model."""
+def _compiled_and_numpy(monkeypatch, p, P0, Pt0, edges):
+    """Propagate with the compiled recursion (checking that it ran) and with the NumPy
+    batched path; assert that they agree and return both results."""
     from bbt import _kernels
 
-    p = Propagator(model, R_CTRL, MonteCarloChance(info_env, 0.05, samples=500, seed=0),
-                   margin_sigma=margin)
-    rng = np.random.default_rng(5)
-    edges = [d for _, d in closed_form_edges] * 3
-    starts = [random_start(rng, scale=rng.choice([0.01, 0.1, 1.0])) for _ in edges]
-    P0 = np.stack([s[0] for s in starts])
-    Pt0 = np.stack([s[1] for s in starts])
     calls = []
     kernel = _kernels.propagate_time_invariant
     monkeypatch.setattr(_kernels, "propagate_time_invariant",
@@ -533,6 +522,24 @@ def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_
     assert_close(fast.Pt, slow.Pt)
     np.testing.assert_allclose(fast.cost, slow.cost, rtol=1e-12)
     np.testing.assert_array_equal(fast.reason, slow.reason)
+    return fast, slow
+
+
+@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+@pytest.mark.parametrize("margin", [0.0, 1.0])
+def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_env,
+                                                       closed_form_edges, margin):
+    """The Numba kernel of the constant-gain recursion against the NumPy batched path and
+    the per-pair reference, with and without the conservative sensing model."""
+    p = Propagator(model, R_CTRL, MonteCarloChance(info_env, 0.05, samples=500, seed=0),
+                   margin_sigma=margin)
+    rng = np.random.default_rng(5)
+    edges = [d for _, d in closed_form_edges] * 3
+    starts = [random_start(rng, scale=rng.choice([0.01, 0.1, 1.0])) for _ in edges]
+    P0 = np.stack([s[0] for s in starts])
+    Pt0 = np.stack([s[1] for s in starts])
+    fast, slow = _compiled_and_numpy(monkeypatch, p, P0, Pt0, edges)
     np.testing.assert_allclose(fast.max_prob, slow.max_prob, atol=1e-12)
     for i, e in enumerate(edges):
         ref = p.reference(P0[i], Pt0[i], e)
@@ -545,7 +552,6 @@ def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_
 def test_compiled_recursion_generic_dimension_equals_numpy(monkeypatch, info_env):
     """The generic-dimension kernel (here n = 2, the single integrator; the double
     integrator runs the n = 4 specialisation) against the NumPy batched path."""
-    from bbt import _kernels
     from bbt.models.linear import single_integrator
 
     m = single_integrator()
@@ -562,15 +568,4 @@ def test_compiled_recursion_generic_dimension_equals_numpy(monkeypatch, info_env
     Pt0 = np.stack([s[1] for s in starts])
     p = Propagator(m, np.eye(2), MonteCarloChance(info_env, 0.05, samples=300, seed=0),
                    margin_sigma=1.0)
-    calls = []
-    kernel = _kernels.propagate_time_invariant
-    monkeypatch.setattr(_kernels, "propagate_time_invariant",
-                        lambda *a, **k: calls.append(1) or kernel(*a, **k))
-    fast = p.batch(P0, Pt0, edges)
-    assert calls
-    monkeypatch.setattr(_kernels, "propagate_time_invariant", lambda *a, **k: None)
-    slow = p.batch(P0, Pt0, edges)
-    assert_close(fast.P, slow.P)
-    assert_close(fast.Pt, slow.Pt)
-    np.testing.assert_allclose(fast.cost, slow.cost, rtol=1e-12)
-    np.testing.assert_array_equal(fast.reason, slow.reason)
+    _compiled_and_numpy(monkeypatch, p, P0, Pt0, edges)
