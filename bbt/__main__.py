@@ -1,5 +1,5 @@
 import sys
 
-from bbt.cli import main
+from bbt.apps.cli import main
 
 sys.exit(main())

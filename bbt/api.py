@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bbt.planners import PlannerSettings, Termination, get_planner
+from bbt.plugins.planners import PlannerSettings, Termination, get_planner
 
 __all__ = ["plan", "settings_from_config", "termination_from_config"]
 
@@ -28,14 +28,14 @@ def plan(problem, planner_config=None, *, planner: str | None = None, seed: int 
          stop: str | None = None, time_limit: float | None = None,
          max_samples: int | None = None, settings: PlannerSettings | None = None,
          progress=None):
-    """Plan ``problem`` and return a :class:`bbt.result.PlanResult`.
+    """Plan ``problem`` and return a :class:`bbt.engine.result.PlanResult`.
 
     ``planner_config`` is the file's ``[planner]`` table (a :class:`PlannerConfig`); the
     keyword arguments override it.  ``progress``, if given, is called with a dict of
     counters (elapsed_s, samples, vertices, belief_nodes, propagations, best_cost) after
     every batch (BBT) or sample (RRBT).
     """
-    from bbt.config import PlannerConfig
+    from bbt.apps.config import PlannerConfig
 
     pc = planner_config or PlannerConfig()
     cls = get_planner(planner or pc.name)

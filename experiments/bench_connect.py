@@ -12,7 +12,7 @@ connected twice: the first pass includes one-off setup work done lazily by some 
 horizon), the second pass is the steady state a planner sees after a few samples.
 Printed: pairs, successful connects, median and 90th percentile per call (ms).
 
-Models: the paper's double integrator (``bbt.models.double_integrator``), the same declared
+Models: the paper's double integrator (``bbt.plugins.models.double_integrator``), the same declared
 symbolically (``SymbolicModel``), the unit-speed Dubins/unicycle model (``DubinsModel`` and
 its symbolic twin) and the 4-state car of ``experiments/car4_symbolic.toml``.
 """
@@ -30,9 +30,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 import steering  # noqa: E402
-from bbt.models import double_integrator  # noqa: E402
-from bbt.models.dubins import DubinsModel  # noqa: E402
-from bbt.models.symbolic import SymbolicModel  # noqa: E402
+from bbt.plugins.models import double_integrator  # noqa: E402
+from bbt.plugins.models.dubins import DubinsModel  # noqa: E402
+from bbt.plugins.models.symbolic import SymbolicModel  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 
@@ -54,7 +54,7 @@ def di_symbolic() -> SymbolicModel:
 
 
 def car4():
-    from bbt.config import load_problem
+    from bbt.apps.config import load_problem
 
     problem, _ = load_problem(HERE / "car4_symbolic.toml")
     return problem.model, dict(problem.steering_options)

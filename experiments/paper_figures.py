@@ -40,15 +40,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from bbt.api import plan  # noqa: E402
-from bbt.config import load_problem  # noqa: E402
-from bbt.plotting import (  # noqa: E402
+from bbt.apps.config import load_problem  # noqa: E402
+from bbt.apps.plotting import (  # noqa: E402
     draw_belief_tree,
     draw_environment,
     draw_graph,
     draw_plan,
     draw_simulation,
 )
-from bbt.simulate import simulate_plan  # noqa: E402
+from bbt.engine.simulate import simulate_plan  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 PLANNERS = ("rrbt", "bbt", "informed")      # --planners
@@ -602,7 +602,7 @@ def parse_args(argv=None):
     if args.seeds < 1 or not args.time_limit > 0:
         p.error("--seeds must be >= 1 and --time-limit > 0")
     args.env_list = [e.strip() for e in args.envs.split(",") if e.strip()]
-    from bbt.planners import PLANNERS as known
+    from bbt.plugins.planners import PLANNERS as known
 
     args.planner_list = tuple(n.strip() for n in args.planners.split(",") if n.strip())
     bad = [n for n in args.planner_list if n not in known]

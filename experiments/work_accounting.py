@@ -38,8 +38,8 @@ from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 from bbt.api import settings_from_config, termination_from_config  # noqa: E402
-from bbt.config import load_problem  # noqa: E402
-from bbt.planners import get_planner  # noqa: E402
+from bbt.apps.config import load_problem  # noqa: E402
+from bbt.plugins.planners import get_planner  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 OUTCOMES = ("chance", "dominated", "skipped", "pruned", "kept", "repeat")

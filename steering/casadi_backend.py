@@ -1,6 +1,6 @@
 r"""CasADi/Ipopt steering: the nominal boundary-value problem for any symbolic model.
 
-For a :class:`bbt.models.symbolic.SymbolicModel` ``x+ = f(x, u)``, ``connect(x_a, x_b)``
+For a :class:`bbt.plugins.models.symbolic.SymbolicModel` ``x+ = f(x, u)``, ``connect(x_a, x_b)``
 solves, for a horizon of ``T`` steps,
 
 .. math::
@@ -112,7 +112,7 @@ def _dynamics(model):
     """``(f(x, u, dt) casadi Function, linearize(states, controls))`` of the model.
 
     Symbolic models provide both; a linear model with constant ``A``, ``B`` (e.g.
-    :func:`bbt.models.double_integrator`) is wrapped, so ``steering.backend = "casadi"``
+    :func:`bbt.plugins.models.double_integrator`) is wrapped, so ``steering.backend = "casadi"``
     also works for the linear examples.
     """
     for attr in ("n", "m", "dt", "position"):
@@ -126,7 +126,7 @@ def _dynamics(model):
     A, B = getattr(model, "A", None), getattr(model, "B", None)
     if A is None or B is None or not getattr(model, "is_linear", False):
         raise SteeringError(
-            "the casadi backend needs a symbolic model (bbt.models.symbolic.SymbolicModel, "
+            "the casadi backend needs a symbolic model (bbt.plugins.models.symbolic.SymbolicModel, "
             f"with casadi_f and linearize) or a linear model with A, B; got "
             f"{type(model).__name__}")
     import casadi as ca

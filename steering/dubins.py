@@ -30,7 +30,7 @@ Steering
 --------
 :class:`DubinsSteering` discretises the shortest path at unit speed with the model's ``dt``
 and attaches finite-horizon time-varying LQR gains computed on the linearised error
-dynamics of :class:`bbt.models.dubins.DubinsModel` (paper, Sec. V-C).  The heading
+dynamics of :class:`bbt.plugins.models.dubins.DubinsModel` (paper, Sec. V-C).  The heading
 component of the error ``x - x_bar`` is an angle difference; the belief layer / simulator
 is responsible for wrapping it to ``[-pi, pi)`` (``DubinsModel.state_error``) before using
 the linear error dynamics and the gains.
@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bbt.models.dubins import DubinsModel, wrap_angle
+from bbt.plugins.models.dubins import DubinsModel, wrap_angle
 from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from bbt.api import plan
-from bbt.cli import main
-from bbt.config import load_problem
+from bbt.apps.cli import main
+from bbt.apps.config import load_problem
 
 ENV1 = Path(__file__).resolve().parents[1] / "experiments" / "double_integrator_env1.toml"
 
@@ -42,7 +42,7 @@ def test_cli_set_backend(tmp_path):
 
 def test_planner_checks_backend_capabilities():
     """A linear-only backend is refused for a nonlinear model, by capability."""
-    from bbt.planners import BBT
+    from bbt.plugins.planners import BBT
 
     problem, _ = load_problem(Path(__file__).resolve().parents[1] / "experiments"
                               / "dubins.toml")

@@ -1,4 +1,4 @@
-"""Tests of bbt.belief: the Loewner partial order and AppendBelief with pruning.
+"""Tests of bbt.engine.belief: the Loewner partial order and AppendBelief with pruning.
 
 Dominance is re-implemented here by brute force (eigenvalues of the differences), and the
 tree is shadowed by an independent record of every node's parent, so the expected outcome
@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bbt.belief import BeliefTree, dominates, loewner_leq, loewner_leq_batch
+from bbt.engine.belief import BeliefTree, dominates, loewner_leq, loewner_leq_batch
 
 N = 2
 EPS_BRUTE = 1e-9
@@ -269,7 +269,7 @@ batch_op = st.tuples(
 def test_append_batch_equals_appending_one_by_one(epsilon, order, batches):
     """append_batch decides every candidate exactly as sequential appends would (a
     candidate whose parent died earlier in the batch is skipped), whatever the batch split."""
-    from bbt.belief import ADDED, DOMINATED, SKIPPED
+    from bbt.engine.belief import ADDED, DOMINATED, SKIPPED
 
     seq = BeliefTree(epsilon=epsilon, order=order)
     bat = BeliefTree(epsilon=epsilon, order=order)
@@ -305,14 +305,14 @@ def test_append_batch_equals_appending_one_by_one(epsilon, order, batches):
         assert seq.pruned == bat.pruned
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
 @pytest.mark.parametrize("epsilon", [0.0, 1e-3, 0.5])
 def test_compiled_relations_equal_eigenvalue_relations(epsilon):
     """The compiled Cholesky-based Loewner tests decide like the eigenvalue tests, on
     random pairs, exact duplicates, scaled copies and small integer matrices with ties."""
-    from bbt import _kernels
-    from bbt.belief import pairwise_relations
+    from bbt.engine import kernels as _kernels
+    from bbt.engine.belief import pairwise_relations
 
     rng = np.random.default_rng(2)
     K, n = 4000, 4

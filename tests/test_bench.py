@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import bbt.bench as bench
-from bbt.cli import main
+import bbt.apps.harness.bench as bench
+from bbt.apps.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 WALL = ROOT / "experiments" / "single_integrator_wall.toml"
@@ -88,7 +88,7 @@ def planners(tmp_path_factory):
 
 
 def test_planners_every_planner_and_keys(planners):
-    from bbt.planners import PLANNERS
+    from bbt.plugins.planners import PLANNERS
 
     assert planners["budgets_s"] == [50.0, 100.0]
     assert planners["configs"] == [str(WALL)]

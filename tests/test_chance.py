@@ -1,4 +1,4 @@
-"""Tests of bbt.chance against exact Gaussian probabilities."""
+"""Tests of bbt.plugins.chance against exact Gaussian probabilities."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import norm
 
-from bbt.chance import (
+from bbt.engine.environment import Environment, box, polygon
+from bbt.plugins.chance import (
     METHODS,
     ChanceConstraint,
     GaussianBoundChance,
@@ -16,7 +17,6 @@ from bbt.chance import (
     chol2,
     make_chance,
 )
-from bbt.environment import Environment, box, polygon
 
 BIG = 1e4  # workspace half-width for "no walls nearby" environments
 
@@ -349,8 +349,8 @@ def test_property_satisfied_monotone_in_delta(items, d1, d2):
 
 def test_decide_mode_gives_the_same_decisions_and_upper_bounds():
     """decide=True may skip steps, but only where the estimate is provably below delta."""
-    from bbt.chance import MonteCarloChance
-    from bbt.environment import Environment, box
+    from bbt.engine.environment import Environment, box
+    from bbt.plugins.chance import MonteCarloChance
 
     env = Environment([[0, 10], [0, 10]], [box(4, 4, 6, 6), box(0, 8, 3, 9)])
     rng = np.random.default_rng(7)
@@ -375,7 +375,7 @@ def test_decide_mode_gives_the_same_decisions_and_upper_bounds():
 def test_monte_carlo_tail_evaluation_matches_testing_every_sample(env):
     """Only the norm-sorted tail of the sample is tested; a plain per-step count over the
     whole sample (in its original order) must give the same estimates."""
-    from bbt.chance import chol2
+    from bbt.plugins.chance import chol2
 
     rng = np.random.default_rng(11)
     means, covs = trajectory(rng, 400)
@@ -393,13 +393,13 @@ def test_monte_carlo_tail_evaluation_matches_testing_every_sample(env):
     assert (expected > 0).sum() > 30
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
 @pytest.mark.parametrize("decide", [False, True])
 def test_compiled_kernel_equals_numpy_path(monkeypatch, decide):
     """The Numba kernel and the NumPy path give bit-identical estimates (boxes and a convex
     polygon; a non-convex obstacle makes the kernel decline)."""
-    from bbt import _kernels
+    from bbt.engine import kernels as _kernels
 
     obstacles = [box(2.0, 2.0, 4.0, 3.0), box(6.0, 0.5, 6.5, 7.0),
                  polygon([(8.0, 7.0), (9.0, 6.2), (10.0, 7.0), (10.0, 8.0), (9.0, 8.7),

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import bbt.compare as cmpmod
-from bbt.cli import main
-from bbt.compare import CSV_COLUMNS, compare, cost_curves, run_filename
+import bbt.apps.harness.compare as cmpmod
+from bbt.apps.cli import main
+from bbt.apps.harness.compare import CSV_COLUMNS, compare, cost_curves, run_filename
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"

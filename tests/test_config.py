@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bbt.cli import main
-from bbt.config import ConfigError, apply_overrides, load_problem, problem_from_dict
+from bbt.apps.cli import main
+from bbt.apps.config import ConfigError, apply_overrides, load_problem, problem_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"

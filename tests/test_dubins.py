@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from bbt.models.dubins import DubinsModel, wrap_angle
+from bbt.plugins.models.dubins import DubinsModel, wrap_angle
 from steering.base import ConnectFailure, Edge, SteeringError
 from steering.dubins import WORDS, DubinsPath, DubinsSteering, dubins_path
 

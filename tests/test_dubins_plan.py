@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from bbt.api import plan
-from bbt.config import load_problem
-from bbt.simulate import simulate_plan
+from bbt.apps.config import load_problem
+from bbt.engine.simulate import simulate_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 DUBINS = ROOT / "experiments" / "dubins.toml"

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from bbt.api import plan
-from bbt.cli import main
-from bbt.config import load_problem
-from bbt.propagation import CHANCE, OK
-from bbt.simulate import simulate_plan
+from bbt.apps.cli import main
+from bbt.apps.config import load_problem
+from bbt.engine.propagation import CHANCE, OK
+from bbt.engine.simulate import simulate_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"

@@ -13,9 +13,9 @@ import pytest
 import shapely
 
 from bbt.api import plan
-from bbt.config import load_problem
-from bbt.propagation import CHANCE, OK
-from bbt.simulate import simulate_plan
+from bbt.apps.config import load_problem
+from bbt.engine.propagation import CHANCE, OK
+from bbt.engine.simulate import simulate_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV2 = ROOT / "experiments" / "double_integrator_env2.toml"
@@ -69,7 +69,7 @@ def paper_sensing():
     """env2 under the paper's sensing model (noise at the nominal, sensing.margin_sigma = 0):
     the hand-made straight routes below localise at the region's edge, which the default
     conservative model does not trust."""
-    from bbt.planners import BBT
+    from bbt.plugins.planners import BBT
 
     problem, pc = load_problem(ENV2, ["sensing.margin_sigma=0.0"])
     return problem, BBT(problem, seed=0)

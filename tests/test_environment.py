@@ -1,4 +1,4 @@
-"""Tests of bbt.environment against brute-force shapely checks."""
+"""Tests of bbt.engine.environment against brute-force shapely checks."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point
 
-from bbt.environment import Environment, EnvironmentSpecError, box, polygon
+from bbt.engine.environment import Environment, EnvironmentSpecError, box, polygon
 
 BOUNDS = [[-1.0, 11.0], [-2.0, 10.0]]
 BOX_A = box(1.0, 1.0, 3.0, 2.5)
@@ -326,12 +326,12 @@ def test_sample_free():
         blocked.sample_free(3, np.random.default_rng(0), max_rounds=5)
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
 def test_compiled_box_clearance_equals_shapely(monkeypatch):
     """The compiled clearance of box-only maps against the shapely distance path, including
     points in boxes, on and outside the bounds, and non-finite points."""
-    from bbt import _kernels
+    from bbt.engine import kernels as _kernels
 
     env = Environment([[0.0, 10.0], [0.0, 8.0]],
                       [box(1.0, 1.0, 3.0, 2.0), box(5.0, 0.0, 6.0, 5.0), box(2.5, 4.0, 9.0, 4.5)])
@@ -346,12 +346,12 @@ def test_compiled_box_clearance_equals_shapely(monkeypatch):
     assert (slow == 0).sum() > 500 and (slow > 0.5).sum() > 500
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
 def test_compiled_paths_free_equals_shapely(monkeypatch):
     """Box maps: the compiled segment test against shapely's exact predicate, on random
     polylines and on polylines that touch a box exactly (edge, corner, lone point)."""
-    from bbt import _kernels
+    from bbt.engine import kernels as _kernels
 
     env = Environment([[0.0, 10.0], [0.0, 8.0]],
                       [box(1.0, 1.0, 3.0, 2.0), box(5.0, 0.0, 6.0, 5.0), box(2.5, 4.0, 9.0, 4.5)])

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from bbt.environment import box
-from bbt.goal import GoalConstraint
+from bbt.engine.environment import box
+from bbt.engine.goal import GoalConstraint
 
 
 def exact_box_probability(mu, sx, sy, b):
@@ -65,8 +65,8 @@ def test_bad_goal_constraints():
 from pathlib import Path  # noqa: E402
 
 from bbt.api import plan  # noqa: E402
-from bbt.config import ConfigError, load_problem  # noqa: E402
-from bbt.simulate import simulate_plan  # noqa: E402
+from bbt.apps.config import ConfigError, load_problem  # noqa: E402
+from bbt.engine.simulate import simulate_plan  # noqa: E402
 
 WALL = Path(__file__).resolve().parents[1] / "experiments" / "single_integrator_wall.toml"
 
@@ -96,7 +96,7 @@ def test_without_goal_region_the_plan_goes_straight():
     problem, pc = load_problem(WALL)
     import tomllib
 
-    from bbt.config import problem_from_dict
+    from bbt.apps.config import problem_from_dict
 
     doc = tomllib.loads(WALL.read_text())
     del doc["goal"]["region"], doc["goal"]["probability"]

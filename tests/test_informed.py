@@ -1,4 +1,4 @@
-"""The informed planner (bbt.planners.informed): cost-to-go heuristic, f-ordering and
+"""The informed planner (bbt.plugins.planners.informed): cost-to-go heuristic, f-ordering and
 pruning, informed sampling."""
 
 from __future__ import annotations
@@ -13,12 +13,17 @@ import numpy as np
 import pytest
 
 from bbt.api import plan, settings_from_config
-from bbt.cli import main
-from bbt.compare import compare
-from bbt.config import load_problem, problem_from_dict
-from bbt.graph import Sampler
-from bbt.planners import PLANNERS, InformedBBT, Termination, get_planner
-from bbt.planners.informed import CostToGo, InformedSampler, dijkstra_cost_to_go, make_cost_bound
+from bbt.apps.cli import main
+from bbt.apps.config import load_problem, problem_from_dict
+from bbt.apps.harness.compare import compare
+from bbt.engine.graph import Sampler
+from bbt.plugins.planners import PLANNERS, InformedBBT, Termination, get_planner
+from bbt.plugins.planners.informed import (
+    CostToGo,
+    InformedSampler,
+    dijkstra_cost_to_go,
+    make_cost_bound,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"
@@ -262,7 +267,7 @@ def test_first_solution_deterministic(env1):
 # -- configuration and command line -----------------------------------------------------------
 def test_config_and_registry(env1):
     assert PLANNERS["informed"] is InformedBBT and get_planner("informed") is InformedBBT
-    from bbt.config import parse_toml
+    from bbt.apps.config import parse_toml
 
     data = parse_toml(ENV1)
     data["planner"].update(name="informed", informed_sampling=False)

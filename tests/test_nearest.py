@@ -1,11 +1,11 @@
-"""Tests of bbt.nearest.NearestNeighbors against brute-force weighted distances."""
+"""Tests of bbt.engine.nearest.NearestNeighbors against brute-force weighted distances."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bbt.nearest import NearestNeighbors
+from bbt.engine.nearest import NearestNeighbors
 
 MARGIN = 1e-9   # points this close to a query radius are not judged (round-off)
 

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from bbt.api import plan
-from bbt.cli import main
-from bbt.config import load_problem
-from bbt.planfile import SCHEMA, PlanFileError, load_plan
+from bbt.apps.cli import main
+from bbt.apps.config import load_problem
+from bbt.apps.planfile import SCHEMA, PlanFileError, load_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV1 = ROOT / "experiments" / "double_integrator_env1.toml"
@@ -165,7 +165,7 @@ class _Flaky:
 
 
 def test_failures_inside_planning_are_counted_not_raised():
-    from bbt.planners import BBT, PlannerSettings, Termination
+    from bbt.plugins.planners import BBT, PlannerSettings, Termination
 
     problem, pc = load_problem(ENV1)
     flaky = _Flaky(problem.make_steering())

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from bbt.api import plan
-from bbt.config import load_problem
-from bbt.models import double_integrator
+from bbt.apps.config import load_problem
+from bbt.plugins.models import double_integrator
 from steering.gains import lqr_gain
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""Tests of bbt.propagation (batched LQG covariance propagation along edges).
+"""Tests of bbt.engine.propagation (batched LQG covariance propagation along edges).
 
 The expected values come from outside the module under test: an independent covariance
 recursion written here (Joseph form of the filter update and the covariance of the
@@ -18,11 +18,11 @@ import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bbt.chance import MonteCarloChance
-from bbt.environment import Environment, box
-from bbt.graph import Graph, Sampler
-from bbt.models.linear import double_integrator
-from bbt.propagation import CHANCE, NON_FINITE, OK, EdgeData, Propagator
+from bbt.engine.environment import Environment, box
+from bbt.engine.graph import Graph, Sampler
+from bbt.engine.propagation import CHANCE, NON_FINITE, OK, EdgeData, Propagator
+from bbt.plugins.chance import MonteCarloChance
+from bbt.plugins.models.linear import double_integrator
 from steering.linear import ClosedFormLinear
 
 R_CTRL = np.diag([2.0, 0.5])
@@ -508,7 +508,7 @@ def test_propagated_covariances_are_psd(prop, model, steer, case):
 def _compiled_and_numpy(monkeypatch, p, P0, Pt0, edges):
     """Propagate with the compiled recursion (checking that it ran) and with the NumPy
     batched path; assert that they agree and return both results."""
-    from bbt import _kernels
+    from bbt.engine import kernels as _kernels
 
     calls = []
     kernel = _kernels.propagate_time_invariant
@@ -525,7 +525,7 @@ def _compiled_and_numpy(monkeypatch, p, P0, Pt0, edges):
     return fast, slow
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
 @pytest.mark.parametrize("margin", [0.0, 1.0])
 def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_env,
@@ -547,12 +547,12 @@ def test_compiled_recursion_equals_numpy_and_reference(monkeypatch, model, info_
         assert_close(fast.Pt[i], ref.Pt[-1])
 
 
-@pytest.mark.skipif(not __import__("bbt._kernels", fromlist=["ENABLED"]).ENABLED,
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
 def test_compiled_recursion_generic_dimension_equals_numpy(monkeypatch, info_env):
     """The generic-dimension kernel (here n = 2, the single integrator; the double
     integrator runs the n = 4 specialisation) against the NumPy batched path."""
-    from bbt.models.linear import single_integrator
+    from bbt.plugins.models.linear import single_integrator
 
     m = single_integrator()
     st_ = ClosedFormLinear(m, R=np.eye(2), Q=np.eye(2))

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bbt.environment import Environment, box
-from bbt.models import double_integrator
-from bbt.planners import BBT, Solution
-from bbt.problem import Goal, Problem
-from bbt.result import build_path
-from bbt.simulate import simulate_plan
+from bbt.base.problem import Goal, Problem
+from bbt.engine.environment import Environment, box
+from bbt.engine.result import build_path
+from bbt.engine.simulate import simulate_plan
+from bbt.plugins.models import double_integrator
+from bbt.plugins.planners import BBT, Solution
 
 
 def grazing_problem(margin):
@@ -61,7 +61,7 @@ def test_paper_model_is_optimistic_margin_is_not():
 
 
 def test_margin_must_be_non_negative():
-    from bbt.problem import ProblemError
+    from bbt.base.problem import ProblemError
 
     with pytest.raises(ProblemError, match="sensing.margin_sigma"):
         grazing_problem(-1.0)

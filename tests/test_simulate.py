@@ -1,4 +1,4 @@
-"""Tests of bbt.simulate.simulate_plan on a one-edge plan built by hand.
+"""Tests of bbt.engine.simulate.simulate_plan on a one-edge plan built by hand.
 
 The plan is a single closed-form edge whose beliefs come from ``propagate_reference``; the
 Monte Carlo execution must reproduce the predicted covariances within sampling error, and
@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from bbt.environment import Environment, box
-from bbt.models.linear import double_integrator
-from bbt.problem import Goal, Problem
-from bbt.propagation import EdgeData, Propagator
-from bbt.result import PlanPath
-from bbt.simulate import simulate_plan
+from bbt.base.problem import Goal, Problem
+from bbt.engine.environment import Environment, box
+from bbt.engine.propagation import EdgeData, Propagator
+from bbt.engine.result import PlanPath
+from bbt.engine.simulate import simulate_plan
+from bbt.plugins.models.linear import double_integrator
 
 BOUNDS = [[-10.0, 20.0], [-10.0, 10.0]]
 X0 = np.zeros(4)

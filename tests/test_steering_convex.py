@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from bbt.api import plan
-from bbt.config import ConfigError, load_problem
-from bbt.models.linear import double_integrator
+from bbt.apps.config import ConfigError, load_problem
+from bbt.plugins.models.linear import double_integrator
 from steering import ConnectFailure, Edge, SteeringError, available_backends, get_backend
 from steering.convex import ConvexLinear
 from steering.linear import ClosedFormLinear

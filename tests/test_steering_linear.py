@@ -14,7 +14,7 @@ import pytest
 import scipy.linalg
 
 import steering
-from bbt.models.linear import LinearModel, double_integrator, single_integrator
+from bbt.plugins.models.linear import LinearModel, double_integrator, single_integrator
 from steering import (
     ConnectFailure,
     Edge,

@@ -21,10 +21,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import steering
-from bbt.config import ConfigError, load_problem, parse_toml, problem_from_dict
-from bbt.models import double_integrator
-from bbt.models.dubins import DubinsModel, wrap_angle
-from bbt.models.symbolic import ModelError, SymbolicModel, parse_expression
+from bbt.apps.config import ConfigError, load_problem, parse_toml, problem_from_dict
+from bbt.plugins.models import double_integrator
+from bbt.plugins.models.dubins import DubinsModel, wrap_angle
+from bbt.plugins.models.symbolic import ModelError, SymbolicModel, parse_expression
 from steering.base import ConnectFailure, Edge, SteeringError
 from steering.casadi_backend import CasadiSteering
 from steering.gains import tv_lqr
@@ -576,7 +576,7 @@ def test_symbolic_keys_refused_for_other_models(key, value):
 # ------------------------------------------------------------------------------ end to end
 def test_car_from_toml_plans_and_validates():
     from bbt.api import plan
-    from bbt.simulate import simulate_plan
+    from bbt.engine.simulate import simulate_plan
 
     problem, pc = load_problem(CAR_TOML)
     result = plan(problem, pc, seed=0)

@@ -201,7 +201,7 @@ def _summary(result, problem, sim=None) -> str:
 
 def _run_plan(args) -> int:
     from bbt.api import plan
-    from bbt.config import ConfigError, apply_overrides, parse_toml, problem_from_dict
+    from bbt.apps.config import ConfigError, apply_overrides, parse_toml, problem_from_dict
 
     show = sys.stderr.isatty() if args.progress is None else args.progress
     progress = ProgressLine() if show else None
@@ -217,7 +217,7 @@ def _run_plan(args) -> int:
             progress.close()
     sim = None
     if args.validate and result.path is not None:
-        from bbt.simulate import simulate_plan
+        from bbt.engine.simulate import simulate_plan
 
         sim = simulate_plan(result.path, problem, runs=args.validate, seed=args.seed)
     if not args.quiet:
@@ -230,7 +230,7 @@ def _run_plan(args) -> int:
             doc["validation"] = sim.summary()
         _atomic_write(args.json, json.dumps(doc, indent=1))
     if args.plot is not None:
-        from bbt.plotting import plot_result
+        from bbt.apps.plotting import plot_result
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         plot_result(result, problem, args.plot, sim=sim)
@@ -238,7 +238,7 @@ def _run_plan(args) -> int:
         if result.path is None:
             print(f"bbt: no solution, so no plan file written to {args.save}", file=sys.stderr)
         else:
-            from bbt.planfile import save_plan
+            from bbt.apps.planfile import save_plan
 
             save_plan(args.save, result, document, source=str(args.config))
     if result.interrupted:
@@ -247,8 +247,8 @@ def _run_plan(args) -> int:
 
 
 def _run_simulate(args) -> int:
-    from bbt.planfile import PlanFileError, load_plan
-    from bbt.simulate import simulate_plan
+    from bbt.apps.planfile import PlanFileError, load_plan
+    from bbt.engine.simulate import simulate_plan
 
     if args.runs < 1:
         raise BadInput("--runs must be at least 1")
@@ -271,7 +271,7 @@ def _run_simulate(args) -> int:
         write_doc = {"plan": str(args.plan), **report}
         _atomic_write(args.json, json.dumps(write_doc, indent=1))
     if args.plot is not None:
-        from bbt.plotting import plot_simulation
+        from bbt.apps.plotting import plot_simulation
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         plot_simulation(path, problem, sim, args.plot)
@@ -279,7 +279,7 @@ def _run_simulate(args) -> int:
 
 
 def _run_bench(args) -> int:
-    import bbt.bench as bench
+    import bbt.apps.harness.bench as bench
 
     if args.what == "chance":
         if args.pairs < 1:
@@ -335,9 +335,9 @@ def _run_demo(args) -> int:
     from importlib import resources
 
     from bbt.api import plan
-    from bbt.config import load_problem
-    from bbt.plotting import plot_result
-    from bbt.simulate import simulate_plan
+    from bbt.apps.config import load_problem
+    from bbt.apps.plotting import plot_result
+    from bbt.engine.simulate import simulate_plan
 
     cfg = resources.files("bbt") / "examples" / "double_integrator_env1.toml"
     with resources.as_file(cfg) as path:
@@ -364,8 +364,8 @@ def _run_demo(args) -> int:
 
 
 def _run_compare(args) -> int:
-    from bbt.compare import CompareError, compare
-    from bbt.config import ConfigError
+    from bbt.apps.config import ConfigError
+    from bbt.apps.harness.compare import CompareError, compare
 
     def number(flag, value, conv):
         if value is None:

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bbt import _kernels
+from bbt.engine import kernels as _kernels
 
 __all__ = ["EdgeData", "BatchResult", "PathBeliefs", "propagate_batch", "propagate_reference"]
 

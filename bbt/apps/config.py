@@ -1,4 +1,4 @@
-"""Problem files: TOML, validated into typed models, then into a :class:`bbt.problem.Problem`.
+"""Problem files: TOML, validated into typed models, then into a :class:`bbt.base.problem.Problem`.
 
 Unknown keys are errors.  Every error is a :class:`ConfigError` (a ``ValueError``) whose
 message names the file and the field, e.g. ``env.toml: start.cov: must be symmetric``.
@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from bbt.problem import Goal, Problem, ProblemError
+from bbt.base.problem import Goal, Problem, ProblemError
 
 __all__ = ["ConfigError", "load_problem", "problem_from_dict", "parse_toml", "apply_overrides",
            "PlannerConfig"]
@@ -52,7 +52,7 @@ class Shape(_Strict):
         return v
 
     def geometry(self, where: str):
-        from bbt.environment import box, polygon
+        from bbt.engine.environment import box, polygon
 
         if (self.box is None) == (self.polygon is None):
             raise ProblemError(where, "give exactly one of box = [...] or polygon = [[x, y], ...]")
@@ -73,7 +73,7 @@ class ModelCfg(_Strict):
     dt: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 0.1
     turning_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     dims: Annotated[int, Field(ge=2)] | None = None
-    # type = "symbolic" only (bbt.models.symbolic.SymbolicModel; expressions parsed safely)
+    # type = "symbolic" only (bbt.plugins.models.symbolic.SymbolicModel; expressions parsed safely)
     states: list[str] | None = None
     controls: list[str] | None = None
     dynamics: list[str] | None = None
@@ -161,7 +161,7 @@ class PlannerConfig(_Strict):
     max_samples: Annotated[int, Field(ge=0)] | None = 1000
     time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     stop: Literal["first", "time", "exhaust"] = "first"
-    informed_sampling: bool = True    # planner "informed" only (bbt.planners.informed)
+    informed_sampling: bool = True    # planner "informed" only (bbt.plugins.planners.informed)
 
 
 class ProblemCfg(_Strict):
@@ -203,7 +203,7 @@ def _fmt_loc(loc) -> str:
 
 
 def _build_model(cfg: ProblemCfg):
-    from bbt.models import double_integrator, single_integrator
+    from bbt.plugins.models import double_integrator, single_integrator
 
     mt = cfg.model.type
     ps = cfg.noise.process_std
@@ -226,7 +226,7 @@ def _build_model(cfg: ProblemCfg):
                                                     f"values, got {len(ps)}")
         return single_integrator(cfg.model.dt, tuple(ps) if ps else (0.03,) * d)
     # dubins
-    from bbt.models.dubins import DubinsModel
+    from bbt.plugins.models.dubins import DubinsModel
 
     if ps is not None and len(ps) != 3:
         raise ProblemError("noise.process_std", f"dubins needs 3 values, got {len(ps)}")
@@ -235,8 +235,8 @@ def _build_model(cfg: ProblemCfg):
 
 
 def _build_symbolic(cfg: ProblemCfg):
-    """``[model] type = "symbolic"``: a :class:`bbt.models.symbolic.SymbolicModel`."""
-    from bbt.models.symbolic import ModelError, SymbolicModel
+    """``[model] type = "symbolic"``: a :class:`bbt.plugins.models.symbolic.SymbolicModel`."""
+    from bbt.plugins.models.symbolic import ModelError, SymbolicModel
 
     mc = cfg.model
     for key in ("turning_radius", "dims"):
@@ -264,7 +264,7 @@ def _build_symbolic(cfg: ProblemCfg):
 
 
 def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:
-    from bbt.environment import Environment
+    from bbt.engine.environment import Environment
 
     model = _build_model(cfg)
     n, m = model.n, model.m

@@ -51,7 +51,7 @@ def check_covariance(name: str, M: np.ndarray, n: int, *, definite: bool = False
 class Goal:
     """The goal: the final mean must equal ``state``.
 
-    Optional conditions on the final belief (see :mod:`bbt.goal`): ``region`` (a shapely
+    Optional conditions on the final belief (see :mod:`bbt.engine.goal`): ``region`` (a shapely
     polygon) with ``probability`` (reach it with at least that probability), and
     ``max_cov`` (the final state covariance must be no larger in the Loewner order).
     """
@@ -163,14 +163,14 @@ class Problem:
 
     # -- factories for the problem's "how" parts -------------------------------------------
     def make_chance(self):
-        from bbt.chance import make_chance
+        from bbt.plugins.chance import make_chance
 
         return make_chance(self.chance_method, self.environment, self.delta,
                            samples=self.chance_samples, seed=self.chance_seed)
 
     def make_goal_constraint(self):
-        """The :class:`bbt.goal.GoalConstraint` of this problem (inactive if none is set)."""
-        from bbt.goal import GoalConstraint
+        """The :class:`bbt.engine.goal.GoalConstraint` of this problem (inactive if none is set)."""
+        from bbt.engine.goal import GoalConstraint
 
         return GoalConstraint(region=self.goal.region, probability=self.goal.probability,
                               max_cov=self.goal.max_cov, method=self.chance_method,

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bbt.nearest import NearestNeighbors
-from bbt.propagation import EdgeData
+from bbt.engine.nearest import NearestNeighbors
+from bbt.engine.propagation import EdgeData
 
 __all__ = ["GraphEdge", "Graph", "Sampler"]
 

@@ -1,10 +1,10 @@
 """Planners: BBT (Zheng & Tsiotras), RRBT (Bry & Roy) and informed BBT on one belief-search
 engine."""
 
-from bbt.planners.base import BeliefPlanner, PlannerSettings, Solution, Status, Termination
-from bbt.planners.bbt import BBT
-from bbt.planners.informed import InformedBBT
-from bbt.planners.rrbt import RRBT
+from bbt.engine.search import BeliefPlanner, PlannerSettings, Solution, Status, Termination
+from bbt.plugins.planners.bbt import BBT
+from bbt.plugins.planners.informed import InformedBBT
+from bbt.plugins.planners.rrbt import RRBT
 
 PLANNERS = {"bbt": BBT, "rrbt": RRBT, "informed": InformedBBT}
 

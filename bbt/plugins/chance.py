@@ -6,7 +6,7 @@ distribution), and the planner requires at every step
 
 .. math:: P(p_k \in \mathcal{O}) < \delta,
 
-where :math:`\mathcal{O}` is the collision set of an :class:`~bbt.environment.Environment`
+where :math:`\mathcal{O}` is the collision set of an :class:`~bbt.engine.environment.Environment`
 (obstacles and the outside of the bounds).  Two evaluators share one interface,
 :class:`ChanceConstraint`:
 
@@ -28,8 +28,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.special import ndtr
 
-from bbt import _kernels
-from bbt.environment import Environment
+from bbt.engine import kernels as _kernels
+from bbt.engine.environment import Environment
 
 __all__ = [
     "ChanceConstraint",

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bbt import _kernels
-from bbt.belief import DOMINATED, BeliefNode, BeliefTree
-from bbt.graph import Graph, Sampler
-from bbt.propagation import REASONS, Propagator
+from bbt.engine import kernels as _kernels
+from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
+from bbt.engine.graph import Graph, Sampler
+from bbt.engine.propagation import REASONS, Propagator
 
 __all__ = ["Status", "Termination", "PlannerSettings", "BeliefPlanner", "Solution"]
 
@@ -264,8 +264,8 @@ class BeliefPlanner:
 
     # -- running -------------------------------------------------------------------------------
     def solve(self):
-        """Plan until the termination condition; returns a :class:`bbt.result.PlanResult`."""
-        from bbt.result import PlanResult
+        """Plan until the termination condition; returns a :class:`bbt.engine.result.PlanResult`."""
+        from bbt.engine.result import PlanResult
 
         self._t0 = time.perf_counter()
         if self.start_prob >= self.chance.delta:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import heapq
 
-from bbt.planners.base import BeliefPlanner
+from bbt.engine.search import BeliefPlanner
 
 __all__ = ["RRBT"]
 

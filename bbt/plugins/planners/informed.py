@@ -3,8 +3,8 @@ r"""Informed BBT: Batch Belief Trees with a cost-to-go heuristic and informed sa
 The extensions the paper names as future work (Zheng & Tsiotras, conclusion): heuristics for
 ordering the belief nodes of ``Q_current``, and informed state-space sampling.  Everything
 else -- RRG-D, batched propagation, the partial order, chance and goal constraints,
-:class:`~bbt.planners.base.Termination`, statistics and progress -- is the engine of
-:class:`~bbt.planners.base.BeliefPlanner`, run in BBT's scheme (Algorithm 1: rounds over
+:class:`~bbt.engine.search.Termination`, statistics and progress -- is the engine of
+:class:`~bbt.engine.search.BeliefPlanner`, run in BBT's scheme (Algorithm 1: rounds over
 ``Q_current``/``Q_next``, ``NewBatch`` after ``rounds_per_batch`` rounds or when
 ``Q_next`` has nothing worth expanding).
 
@@ -21,9 +21,9 @@ insertions.  The result equals a from-scratch Dijkstra (:func:`dijkstra_cost_to_
 *Admissibility.*  A belief node ``n`` at ``v`` reaches the goal along a path of edges
 ``e_1..e_k``; the cost it adds is the sum of the *belief* edge costs, each of which is the
 nominal edge cost plus ``dt sum_k tr(K_k' R K_k P^_k) >= 0`` (a trace of a product of
-positive semidefinite matrices, :mod:`bbt.propagation`).  Hence the cost of any solution
+positive semidefinite matrices, :mod:`bbt.engine.propagation`).  Hence the cost of any solution
 through ``n`` is at least ``n.c + sum_i cost(e_i) >= n.c + h(v)``.  Chance constraints,
-the partial order and the goal constraints (:mod:`bbt.goal`) only *remove* candidate
+the partial order and the goal constraints (:mod:`bbt.engine.goal`) only *remove* candidate
 solutions, so they cannot make a solution cheaper: ``f(n) = n.c + h(v(n))`` never
 overestimates the cost of the best solution through ``n`` in the current graph.  (The edge
 costs must be non-negative, as they are for every backend here: energy plus time, or path
@@ -88,7 +88,7 @@ Informed sampling
 Once a solution of cost ``c*`` exists, a sample ``x`` is useful only if a path through it
 could cost less than ``c*``: ``lb(x_start, x) + lb(x, x_goal) < c*`` for any lower bound
 ``lb`` on the nominal cost of graph paths between two states.  Samples are drawn from the
-usual collision-free uniform :class:`~bbt.graph.Sampler` and rejected until one satisfies
+usual collision-free uniform :class:`~bbt.engine.graph.Sampler` and rejected until one satisfies
 this, at most ``max_tries`` draws; if none does (the informed set is tiny), the last uniform
 sample is used and counted (``heuristic_stats["informed_fallback"]``).  All draws come from
 the seeded sampler stream, so a seed still gives a deterministic run.
@@ -124,9 +124,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bbt.belief import BeliefNode
-from bbt.graph import Graph, Sampler
-from bbt.planners.base import BeliefPlanner
+from bbt.engine.belief import BeliefNode
+from bbt.engine.graph import Graph, Sampler
+from bbt.engine.search import BeliefPlanner
 
 __all__ = ["InformedBBT", "CostToGo", "dijkstra_cost_to_go", "ClosedFormCostBound",
            "InformedSampler", "make_cost_bound", "supports_informed_sampling",
@@ -305,7 +305,7 @@ def supports_informed_sampling(steering) -> bool:
 class InformedSampler:
     """SampleFree restricted to ``lb(x_start, x) + lb(x, x_goal) < c*`` once ``c*`` exists.
 
-    Wraps the planner's uniform :class:`~bbt.graph.Sampler` (same seeded stream); before the
+    Wraps the planner's uniform :class:`~bbt.engine.graph.Sampler` (same seeded stream); before the
     first solution it is that sampler.  ``stats`` counts ``informed_samples`` (accepted),
     ``informed_rejected`` (draws outside the informed set) and ``informed_fallback``
     (``max_tries`` draws without an informed one: the last uniform sample is returned).

@@ -12,7 +12,7 @@ has beliefs), further batches are drawn until one does or the sample budget is s
 
 from __future__ import annotations
 
-from bbt.planners.base import BeliefPlanner
+from bbt.engine.search import BeliefPlanner
 
 __all__ = ["BBT"]
 

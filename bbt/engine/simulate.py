@@ -82,7 +82,8 @@ def _wrap_errors(model, err: np.ndarray) -> np.ndarray:
 
 def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
                   noise_at: str = "true") -> SimulationResult:
-    """Simulate ``runs`` closed-loop executions of ``path`` (a :class:`bbt.result.PlanPath`)."""
+    """Simulate ``runs`` closed-loop executions of ``path`` (a
+    :class:`bbt.engine.result.PlanPath`)."""
     if runs < 1:
         raise ValueError("runs must be >= 1")
     if noise_at not in ("true", "nominal"):

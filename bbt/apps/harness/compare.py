@@ -18,7 +18,7 @@ interrupted sweep (Ctrl-C) keeps its finished runs and still writes the summary 
 done.
 
 With the same seed every planner sees the same sample sequence (see :func:`bbt.api.plan`),
-so the comparison is paired.  ``bbt compare`` (:mod:`bbt.cli`) is a thin wrapper.
+so the comparison is paired.  ``bbt compare`` (:mod:`bbt.apps.cli`) is a thin wrapper.
 """
 
 from __future__ import annotations
@@ -94,11 +94,11 @@ def run_one(config_path: str, overrides: Sequence[str] | None, planner: str, see
     ------
     KeyboardInterrupt
         When the run was interrupted: an incomplete run must not be recorded as finished.
-    bbt.config.ConfigError
+    bbt.apps.config.ConfigError
         When the problem file cannot be used.
     """
     from bbt.api import plan
-    from bbt.config import load_problem
+    from bbt.apps.config import load_problem
 
     problem, pc = load_problem(config_path, list(overrides or []))
     result = plan(problem, pc, planner=planner, seed=int(seed), stop=stop,
@@ -311,7 +311,7 @@ def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filena
     is missing (not counted) in the median and quartiles of the cost, and counts as not
     solved in the lower panel.
     """
-    from bbt.plotting import plt  # pyplot with the Agg backend
+    from bbt.apps.plotting import plt  # pyplot with the Agg backend
 
     if t_max is None or not t_max > 0:
         t_max = max((r["elapsed_s"] for r in records), default=1.0) or 1.0
@@ -357,7 +357,7 @@ def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filena
 def plot_first_solution(records: Sequence[dict], planners: Sequence[str], filename,
                         title: str = "") -> None:
     """Box plot with the individual runs of time and propagations to the first solution."""
-    from bbt.plotting import plt  # pyplot with the Agg backend
+    from bbt.apps.plotting import plt  # pyplot with the Agg backend
 
     fig, axes = plt.subplots(1, 2, figsize=(8, 4))
     rng = np.random.default_rng(0)
@@ -492,7 +492,7 @@ class CompareResult:
 
 
 def _check(planners, seeds, time_limit, max_samples, stop, workers, scheduler):
-    from bbt.planners import PLANNERS
+    from bbt.plugins.planners import PLANNERS
 
     if isinstance(planners, str):
         planners = planners.split(",")
@@ -578,7 +578,7 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
 
     Raises
     ------
-    bbt.config.ConfigError
+    bbt.apps.config.ConfigError
         The problem file (with the overrides) cannot be used.
     CompareError
         Bad sweep parameters (unknown planner, ``seeds < 1``, ``stop="time"`` without a
@@ -593,7 +593,7 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
     (``CompareResult.interrupted`` is set).
     """
     from bbt.api import termination_from_config
-    from bbt.config import load_problem
+    from bbt.apps.config import load_problem
 
     names, seed_list = _check(planners, seeds, time_limit, max_samples, stop, workers,
                               scheduler)

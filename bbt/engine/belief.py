@@ -22,7 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from bbt import _kernels
+from bbt.engine import kernels as _kernels
 
 __all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates",
            "pairwise_relations", "ADDED", "DOMINATED", "SKIPPED"]
@@ -211,7 +211,7 @@ class BeliefTree:
         All dominance tests -- candidates against the nodes already at their vertex, and
         candidates against earlier candidates at the same vertex -- are evaluated in one
         vectorised call before the sequential pass, which then only reads booleans (with
-        Numba, by the compiled Cholesky tests of :mod:`bbt._kernels`, which decide like the
+        Numba, by the compiled Cholesky tests of :mod:`bbt.engine.kernels`, which decide like the
         eigenvalue tests of :func:`pairwise_relations` except within round-off of the
         boundary).
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bbt.result import PlanPath
+from bbt.engine.result import PlanPath
 
 __all__ = ["SCHEMA", "PlanFileError", "save_plan", "load_plan", "write_json_atomic"]
 
@@ -52,7 +52,7 @@ _ARRAYS = ("vertices", "states", "controls", "gains", "kalman_gains", "noise_std
 
 
 def save_plan(path: str | Path, result, problem_doc: dict, source: str = "") -> dict:
-    """Save ``result`` (a solved :class:`bbt.result.PlanResult`) and its problem document."""
+    """Save ``result`` (a solved :class:`bbt.engine.result.PlanResult`) and its problem document."""
     if result.path is None:
         raise ValueError("there is no plan to save: the run found no solution")
     p: PlanPath = result.path
@@ -81,7 +81,7 @@ def load_plan(path: str | Path):
 
     Raises :class:`PlanFileError` naming the file and the field for anything malformed.
     """
-    from bbt.config import ConfigError, problem_from_dict
+    from bbt.apps.config import ConfigError, problem_from_dict
 
     path = Path(path)
     try:

@@ -20,6 +20,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -28,14 +29,14 @@ __all__ = ["bench_propagation", "bench_chance", "bench_planners", "bench_scaling
            "TimeShares", "SHARES", "default_configs", "format_chance", "format_planners",
            "format_scaling", "plot_scaling"]
 
-ENV1 = Path(__file__).resolve().parent / "examples" / "double_integrator_env1.toml"
-EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+EXAMPLES = resources.files("bbt") / "examples"
+ENV1 = Path(str(EXAMPLES / "double_integrator_env1.toml"))
 
 
 def _edges(n_pairs: int, steps: int, seed: int):
     """(P0, Pt0, EdgeData list) for the 4x4 double integrator with varying sensing noise."""
-    from bbt.models import double_integrator
-    from bbt.propagation import EdgeData
+    from bbt.engine.propagation import EdgeData
+    from bbt.plugins.models import double_integrator
     from steering.gains import lqr_gain
 
     rng = np.random.default_rng(seed)
@@ -73,8 +74,8 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     batched engine runs the compiled kernel, and the NumPy batched path is timed as well
     (``numpy_batched_steps_per_s``).
     """
-    from bbt import _kernels
-    from bbt.propagation import Propagator, propagate_batch, propagate_reference
+    from bbt.engine import kernels as _kernels
+    from bbt.engine.propagation import Propagator, propagate_batch, propagate_reference
 
     loop_pairs = min(loop_pairs, pairs)
     m, P0, Pt0, edges = _edges(pairs, steps, seed)
@@ -119,7 +120,7 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
 
 
 def _load(config):
-    from bbt.config import load_problem
+    from bbt.apps.config import load_problem
 
     return load_problem(config)
 
@@ -158,7 +159,7 @@ class _RecordingChance:
 def _captured_pairs(problem, pc, seed: int, max_samples: int | None):
     """(P0, Pt0, edges) of every (node, edge) pair a BBT run to its first solution propagated."""
     from bbt.api import settings_from_config
-    from bbt.planners import BBT, Termination
+    from bbt.plugins.planners import BBT, Termination
 
     term = Termination(stop="first",
                        max_samples=pc.max_samples if max_samples is None else max_samples)
@@ -205,8 +206,8 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
     (points actually tested only).  The keys are those of the returned dict (see the code);
     ``gb_over_mc_planner`` is the ratio of the steps-per-second figures.
     """
-    from bbt.chance import GaussianBoundChance, MonteCarloChance
-    from bbt.propagation import Propagator, propagate_batch
+    from bbt.engine.propagation import Propagator, propagate_batch
+    from bbt.plugins.chance import GaussianBoundChance, MonteCarloChance
 
     if pairs < 1 or repeats < 1:
         raise ValueError("pairs and repeats must be at least 1")
@@ -234,7 +235,7 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
     pts_est = mc.points_tested - before
     if not np.array_equal(p_dec < mc.delta, p_est < mc.delta):
         raise RuntimeError("Monte Carlo planner mode and full estimate decide differently")
-    from bbt.chance import chol2
+    from bbt.plugins.chance import chol2
 
     skip = mc.skip_mask(covs, clear)
     skipped = int(np.count_nonzero(skip))
@@ -242,7 +243,7 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
     tested_est = int(np.count_nonzero(~skip))
     tested_dec = int(np.count_nonzero(~skip & (bound >= mc.delta * mc.samples)))
 
-    from bbt import _kernels
+    from bbt.engine import kernels as _kernels
 
     compiled = _kernels.mc_tail_counts is not None and _kernels.ENABLED
     kernel = _kernels.mc_tail_counts
@@ -336,11 +337,11 @@ _TIMED = ("steering", "propagation", "chance", "nearest", "append_belief")
 
 def _timed_targets():
     """(class, attribute, category) of every wrapped function."""
-    from bbt.belief import BeliefTree
-    from bbt.chance import GaussianBoundChance, MonteCarloChance
-    from bbt.graph import Graph
-    from bbt.nearest import NearestNeighbors
-    from bbt.propagation import Propagator
+    from bbt.engine.belief import BeliefTree
+    from bbt.engine.graph import Graph
+    from bbt.engine.nearest import NearestNeighbors
+    from bbt.engine.propagation import Propagator
+    from bbt.plugins.chance import GaussianBoundChance, MonteCarloChance
 
     return [
         (Graph, "steer", "steering"),                       # Connect + ObstacleFree + EdgeData
@@ -443,7 +444,7 @@ def _profiled_run(config, planner: str, seed: int, *, budgets: Sequence[float],
     the best solution found by ``b``, as ``stop="time"`` with ``time_limit=b`` reports it.
     """
     from bbt.api import settings_from_config
-    from bbt.planners import PLANNERS, Termination
+    from bbt.plugins.planners import PLANNERS, Termination
 
     problem, pc = _load(config)
     horizon = max(budgets)
@@ -505,8 +506,8 @@ def _profiled_run(config, planner: str, seed: int, *, budgets: Sequence[float],
 
 
 def default_configs() -> list[Path]:
-    """The experiment files ``experiments/*.toml`` of the source tree (sorted)."""
-    return sorted(EXPERIMENTS.glob("*.toml"))
+    """The problem files shipped with the package (``bbt/examples/*.toml``, sorted)."""
+    return sorted(Path(str(EXAMPLES)).glob("*.toml"))
 
 
 def _select_configs(configs, include_slow: bool):
@@ -579,7 +580,7 @@ def bench_planners(configs: Sequence | None = None, seeds: int = 5,
     variants.  ``configs`` defaults to :func:`default_configs`; files that do not load are
     reported under ``skipped``, as are casadi-steered ones unless ``include_slow``.
     """
-    from bbt.planners import PLANNERS
+    from bbt.plugins.planners import PLANNERS
 
     budgets = sorted(float(b) for b in budgets)
     if not budgets or not all(b > 0 and math.isfinite(b) for b in budgets):
@@ -736,7 +737,7 @@ def _nn_timing(states: np.ndarray, weights, low, high, radius_of, sizes, queries
                repeats: int, seed: int) -> list[dict]:
     """Per-query time of NearestNeighbors (KD-tree + tail) versus a brute-force scan (one
     vectorised numpy pass over all vertices per query, the same metric and result order)."""
-    from bbt.nearest import NearestNeighbors
+    from bbt.engine.nearest import NearestNeighbors
 
     rng = np.random.default_rng(seed)
     dim = states.shape[1]
@@ -809,7 +810,7 @@ def bench_scaling(vertices: int = 5000, seed: int = 0, config=None, queries: int
     of ``repeats``); ``mismatches`` counts queries where the two disagree (should be 0).
     """
     from bbt.api import settings_from_config
-    from bbt.planners import BBT, Termination
+    from bbt.plugins.planners import BBT, Termination
 
     if vertices < 3:
         raise ValueError("vertices must be at least 3")

@@ -43,7 +43,7 @@ def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, y
                     boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
     """Per step ``s``: how many of the samples ``z[start[s]:]`` put ``mu + L z`` in collision,
     counting up to ``limit`` (the count stops there); and how many points were tested.  Collision is
-    :meth:`bbt.environment.Environment.in_collision` for box and convex obstacles: outside
+    :meth:`bbt.engine.environment.Environment.in_collision` for box and convex obstacles: outside
     or on the bounds, inside or on a box, or within ``tol`` inside every face of a convex
     obstacle."""
     S = mu0.shape[0]
@@ -153,7 +153,7 @@ _congruence_jit = None if numba is None else numba.njit(inline="always")(_congru
 
 def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
                     A, Acl, GG, KRK, n):  # pragma: no cover - compiled
-    """The covariance recursion of :func:`bbt.propagation.propagate_batch` for constant
+    """The covariance recursion of :func:`bbt.engine.propagation.propagate_batch` for constant
     ``A``, ``Acl = A + B K``, ``G G'`` and ``C = I``, pair by pair:
 
         Pm  = A P~ A' + G G'                        (prior error covariance)
@@ -324,7 +324,7 @@ _shifted_pd_jit = _njit(_shifted_pd)
 
 
 def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol):  # pragma: no cover
-    """Compiled twin of :func:`bbt.belief.pairwise_relations` for the pairs
+    """Compiled twin of :func:`bbt.engine.belief.pairwise_relations` for the pairs
     ``(a, b) = (node ia[p] of (c, P, Pt), node ib[p] of (cb, Pb, Ptb))``, indexed so that
     nothing is gathered: the same cost, diagonal and slack tests; the Loewner tests
     ``lambda_min(D) >= -slack`` and ``lambda_max(D) <= slack`` by Cholesky factorisations of
@@ -501,7 +501,7 @@ _warm = False
 
 def warm_up() -> None:
     """Load (or compile) every kernel once on tiny inputs, so that a planner's clock does not
-    include loading the compiled code: :class:`bbt.planners.base.BeliefPlanner` calls this
+    include loading the compiled code: :class:`bbt.engine.search.BeliefPlanner` calls this
     while it is constructed.  Does nothing after the first call or without Numba."""
     global _warm
     if _warm or not ENABLED:

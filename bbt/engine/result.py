@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bbt.planners.base import Status
+from bbt.engine.search import Status
 
 __all__ = ["PlanPath", "PlanResult"]
 

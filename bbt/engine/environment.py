@@ -25,7 +25,7 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from bbt import _kernels
+from bbt.engine import kernels as _kernels
 
 __all__ = [
     "Environment",
@@ -501,7 +501,7 @@ class Environment:
 
         Used by the conservative sensing model of the belief propagation: the precise
         sensing of a region is only assumed where the robot is inside it with high
-        probability (see :mod:`bbt.propagation`).
+        probability (see :mod:`bbt.engine.propagation`).
         """
         p, shape = self._as_points(points)
         std = np.full(p.shape[0], np.inf)
