@@ -1,45 +1,58 @@
-"""High-level entry points: plan a problem (file or object) with a named planner."""
+"""High-level entry points: load a problem file, plan a problem with a method."""
 
 from __future__ import annotations
 
-from bbt.plugins.planners import PlannerSettings, Termination, get_planner
+from bbt.base.errors import ArgumentError
+from bbt.base.method import Method
+from bbt.base.termination import TerminationCondition
 
-__all__ = ["plan", "settings_from_config", "termination_from_config"]
-
-
-def settings_from_config(pc) -> PlannerSettings:
-    return PlannerSettings(
-        batch_size=pc.batch_size, rounds_per_batch=pc.rounds_per_batch, gamma=pc.gamma,
-        max_radius=pc.max_radius, max_neighbors=pc.max_neighbors, epsilon=pc.epsilon,
-        chunk=pc.chunk, reexpand=pc.reexpand, order=pc.order,
-        metric_weights=pc.metric_weights, informed_sampling=pc.informed_sampling,
-    )
+__all__ = ["plan", "load"]
 
 
-def termination_from_config(pc, *, stop=None, time_limit=None, max_samples=None) -> Termination:
-    return Termination(
-        stop=stop or pc.stop,
-        time_limit=time_limit if time_limit is not None else pc.time_limit,
-        max_samples=max_samples if max_samples is not None else pc.max_samples,
-    )
+def load(path, overrides: list[str] | None = None):
+    """Read and validate a problem file: ``(Problem, Method)`` (see :mod:`bbt.apps.config`)."""
+    from bbt.apps.config import load_problem
+
+    return load_problem(path, overrides)
 
 
-def plan(problem, planner_config=None, *, planner: str | None = None, seed: int = 0,
-         stop: str | None = None, time_limit: float | None = None,
-         max_samples: int | None = None, settings: PlannerSettings | None = None,
-         progress=None):
+def plan(problem, method: Method | None = None, *, planner: str | None = None, seed: int = 0,
+         termination: TerminationCondition | None = None, stop: str | None = None,
+         time_limit: float | None = None, max_samples: int | None = None,
+         planner_params: dict | None = None, progress=None, **params):
     """Plan ``problem`` and return a :class:`bbt.engine.result.PlanResult`.
 
-    ``planner_config`` is the file's ``[planner]`` table (a :class:`PlannerConfig`); the
-    keyword arguments override it.  ``progress``, if given, is called with a dict of
-    counters (elapsed_s, samples, vertices, belief_nodes, propagations, best_cost) after
-    every batch (BBT) or sample (RRBT).
+    Parameters
+    ----------
+    problem : bbt.base.problem.Problem
+        What to plan.
+    method : bbt.base.method.Method, optional
+        How (the problem file's ``[planner]``, ``[steering]``, ``[chance]``,
+        ``[controller]``); default ``Method()``.
+    planner : str, optional
+        A registered planner name overriding ``method.planner``.
+    seed : int
+        Sampling seed; the same seed gives every planner the same samples.
+    termination : TerminationCondition, optional
+        When to stop; default: the method's ``stop`` / ``time_limit`` / ``max_samples``,
+        each overridden by the keyword of the same name.
+    planner_params, **params
+        Planner parameters overriding ``method.planner_params`` (checked against the
+        planner's declaration).
+    progress : callable, optional
+        Called with a dict of counters (elapsed_s, samples, vertices, belief_nodes,
+        propagations, best_cost) after every batch (BBT) or sample (RRBT).
     """
-    from bbt.apps.config import PlannerConfig
-
-    pc = planner_config or PlannerConfig()
-    cls = get_planner(planner or pc.name)
-    term = termination_from_config(pc, stop=stop, time_limit=time_limit, max_samples=max_samples)
-    pl = cls(problem, seed=seed, termination=term, settings=settings or settings_from_config(pc),
-             progress=progress)
-    return pl.solve()
+    if method is None:
+        method = Method()
+    elif not isinstance(method, Method):
+        raise ArgumentError(f"method must be a bbt.Method, got {type(method).__name__}")
+    if planner is not None:
+        method = method.replace(planner=planner)
+    if termination is None:
+        termination = method.termination(stop, time_limit, max_samples)
+    elif stop is not None or time_limit is not None or max_samples is not None:
+        raise ArgumentError("give either termination or stop/time_limit/max_samples")
+    pl = method.make_planner(problem, seed=seed, progress=progress,
+                             **{**(planner_params or {}), **params})
+    return pl.solve(termination)

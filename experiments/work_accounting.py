@@ -37,9 +37,8 @@ import sys  # noqa: E402
 from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from bbt.api import settings_from_config, termination_from_config  # noqa: E402
 from bbt.apps.config import load_problem  # noqa: E402
-from bbt.plugins.planners import get_planner  # noqa: E402
+from bbt.base.registry import PLANNERS  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 OUTCOMES = ("chance", "dominated", "skipped", "pruned", "kept", "repeat")
@@ -48,11 +47,10 @@ SCHEDULES = ((10, 4), (20, 1), (20, 2), (20, 4), (20, 8), (40, 4), (40, 8), (40,
 
 def account(problem, pc, planner: str, seed: int, **overrides) -> dict:
     """One run to the first solution; propagations by outcome and run figures."""
-    pc = pc.model_copy(update=overrides)
-    cls = get_planner(planner)
-    pl = cls(problem, seed=seed, termination=termination_from_config(pc, stop="first",
-                                                                     time_limit=60.0),
-             settings=settings_from_config(pc))
+    pc = pc.with_planner_params(**overrides)
+    cls = PLANNERS.get(planner)
+    pl = cls(problem, pc, seed=seed)
+    termination = pc.termination(stop="first", time_limit=60.0)
     repeats = [0]
     expand = pl.expand
 
@@ -63,7 +61,7 @@ def account(problem, pc, planner: str, seed: int, **overrides) -> dict:
         return expand(nodes)
 
     pl.expand = counting
-    res = pl.solve()
+    res = pl.solve(termination)
     st = pl.stats
     rejected = Counter(st.rejected)
     nodes = pl.tree.nodes[1:]                       # every node created (the root excluded)

@@ -1,7 +1,8 @@
 """Steering backends: the ``Connect(x_a, x_b)`` of the belief-tree planners.
 
-Backends are looked up by name in a small registry and imported lazily, so that asking
-for one backend never imports the (possibly heavy, possibly unfinished) others::
+Every backend registers itself in bbt's one plugin registry
+(:data:`bbt.base.registry.STEERING`) with its declared parameters, and is imported only
+when asked for, so that asking for one backend never imports the (possibly heavy) others::
 
     >>> from steering import get_backend
     >>> steer = get_backend("closed_form", model=model)   # doctest: +SKIP
@@ -12,20 +13,32 @@ Built-in names:
 ``"closed_form"``
     :class:`steering.linear.ClosedFormLinear`, analytic minimum-energy steering for linear
     time-invariant models.
+``"cvxpy"``
+    :class:`steering.convex.ConvexLinear`, the same problem as a parameterized QP with
+    input and state bounds (cvxpy + Clarabel).
+``"casadi"``
+    :class:`steering.casadi_backend.CasadiSteering`, the nominal boundary-value problem
+    of a symbolic nonlinear model with CasADi/Ipopt, and time-varying LQR gains.
 ``"dubins"``
     :class:`steering.dubins.DubinsSteering`, Dubins paths for unicycle models.
+
+To add one, write a class with the :class:`bbt.base.protocols.SteeringBackend` members
+(``name``, ``capabilities``, ``connect``) and a ``params`` tuple, and register it::
+
+    from bbt.base.registry import STEERING
+    STEERING.register("my_backend", MyBackend)
 """
 
 from __future__ import annotations
 
-import importlib
-import inspect
-from collections.abc import Callable
 from typing import Any
 
-from .base import ConnectFailure, Edge, SteeringError
+from bbt.base.registry import STEERING
+
+from .base import Capability, ConnectFailure, Edge, SteeringError
 
 __all__ = [
+    "Capability",
     "ConnectFailure",
     "Edge",
     "SteeringError",
@@ -34,139 +47,51 @@ __all__ = [
     "register_backend",
 ]
 
-_REGISTRY: dict[str, str | Callable[..., Any]] = {
-    "closed_form": "steering.linear:ClosedFormLinear",
-    "casadi": "steering.casadi_backend:CasadiSteering",
-    "cvxpy": "steering.convex:ConvexLinear",
-    "dubins": "steering.dubins:DubinsSteering",
-}
+#: The context every backend receives from the planner (not user parameters).
+CONTEXT = ("model", "Q", "R")
 
-
-def _normalise(name: str) -> str:
-    if not isinstance(name, str) or not name.strip():
-        raise SteeringError(f"a backend name must be a non-empty string, got {name!r}")
-    return name.strip().lower().replace("-", "_")
+for _name, _path in (("closed_form", "steering.linear:ClosedFormLinear"),
+                     ("casadi", "steering.casadi_backend:CasadiSteering"),
+                     ("cvxpy", "steering.convex:ConvexLinear"),
+                     ("dubins", "steering.dubins:DubinsSteering")):
+    STEERING.register(_name, _path, replace=True)
 
 
 def available_backends() -> list[str]:
-    """Names of the registered steering backends.
+    """Names of the registered steering backends (sorted)."""
+    return STEERING.names()
 
-    Returns
-    -------
-    list of str
-        Sorted backend names (registered, not necessarily importable).
+
+def register_backend(name: str, factory, *, replace: bool = False) -> None:
+    """Register a steering backend (a class or ``"package.module:Class"``) under ``name``.
+
+    The same as ``bbt.base.registry.STEERING.register(name, factory)``; raises
+    :class:`SteeringError` for a taken name (without ``replace``) or a bad factory.
     """
-    return sorted(_REGISTRY)
-
-
-def register_backend(
-    name: str, factory: str | Callable[..., Any], *, replace: bool = False
-) -> None:
-    """Register a steering backend under ``name``.
-
-    Parameters
-    ----------
-    name : str
-        Backend name (case-insensitive; ``-`` and ``_`` are equivalent).
-    factory : str or callable
-        Either a dotted path ``"package.module:Attribute"`` (or ``"package.module.Attribute"``)
-        imported lazily on first use, or a callable (usually a class) returning the backend
-        when called with the options of :func:`get_backend`.
-    replace : bool, optional
-        Allow overwriting an existing registration (default False).
-
-    Raises
-    ------
-    SteeringError
-        If ``name`` is already registered and ``replace`` is false, or if ``factory`` is
-        neither a dotted path nor a callable.
-    """
-    key = _normalise(name)
-    if isinstance(factory, str):
-        module, _, attr = _split_path(factory)
-        if not module or not attr:
-            raise SteeringError(
-                f"backend path must look like 'package.module:Attribute', got {factory!r}"
-            )
-    elif not callable(factory):
-        raise SteeringError(f"backend factory must be a dotted path or callable, got {factory!r}")
-    if key in _REGISTRY and not replace:
-        raise SteeringError(
-            f"steering backend {key!r} is already registered; pass replace=True to override"
-        )
-    _REGISTRY[key] = factory
-
-
-def _split_path(path: str) -> tuple[str, str, str]:
-    if ":" in path:
-        return path.partition(":")
-    return path.rpartition(".")
-
-
-def _resolve(key: str) -> Callable[..., Any]:
-    target = _REGISTRY[key]
-    if not isinstance(target, str):
-        return target
-    module_name, _, attr = _split_path(target)
     try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise SteeringError(
-            f"steering backend {key!r} could not be imported from {target!r}: {exc}"
-        ) from exc
-    try:
-        factory = getattr(module, attr)
-    except AttributeError as exc:
-        raise SteeringError(
-            f"steering backend {key!r}: module {module_name!r} has no attribute {attr!r}"
-        ) from exc
-    return factory
+        STEERING.register(name, factory, replace=replace)
+    except (ValueError, TypeError) as exc:
+        raise SteeringError(str(exc)) from None
 
 
 def get_backend(name: str, **options: Any) -> Any:
-    """Instantiate the steering backend ``name`` with ``options``.
+    """Instantiate the steering backend ``name``.
 
-    Parameters
-    ----------
-    name : str
-        A registered backend name, see :func:`available_backends`.
-    **options
-        Keyword arguments of the backend's constructor (for example ``model=...``).
-
-    Returns
-    -------
-    object
-        The backend instance, which has a ``connect(x_a, x_b)`` method returning an
-        :class:`Edge` or a :class:`ConnectFailure`.
-
-    Raises
-    ------
-    SteeringError
-        For an unknown name (the message lists the available backends), a backend that
-        cannot be imported, options the backend does not accept, or option values the
-        backend rejects.
+    ``options`` are the backend's declared parameters (checked against their type and
+    range) plus the planner's context ``model``, ``Q`` and ``R``.  Raises
+    :class:`SteeringError` for an unknown name (listing the available ones), a backend
+    that cannot be imported, an undeclared option or a value out of range, and whatever
+    the backend itself rejects.
     """
-    key = _normalise(name)
-    if key not in _REGISTRY:
-        raise SteeringError(
-            f"unknown steering backend {name!r}; available backends: "
-            + ", ".join(available_backends())
-        )
-    factory = _resolve(key)
+    from bbt.base.errors import BBTError
+    from bbt.base.params import declared, validate
+
     try:
-        signature = inspect.signature(factory)
-    except (TypeError, ValueError):  # some builtins have no signature
-        signature = None
-    if signature is not None:
-        try:
-            signature.bind(**options)
-        except TypeError as exc:
-            accepted = [
-                p.name for p in signature.parameters.values()
-                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
-            ]
-            raise SteeringError(
-                f"bad options for steering backend {key!r}: {exc}; "
-                f"accepted options: {', '.join(accepted)}"
-            ) from exc
-    return factory(**options)
+        cls = STEERING.get(name)
+        context = {k: options.pop(k) for k in CONTEXT if k in options}
+        checked = validate(declared(cls), options, where="steering", fill_defaults=False)
+    except BBTError as exc:
+        if isinstance(exc, SteeringError):
+            raise
+        raise SteeringError(str(exc)) from None
+    return cls(**context, **checked)

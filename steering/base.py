@@ -18,11 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Edge", "ConnectFailure", "SteeringError", "weight_matrix"]
+from bbt.base.errors import SteeringError
+from bbt.base.protocols import Capability
 
-
-class SteeringError(ValueError):
-    """Raised for a bad steering configuration (unknown backend, bad option)."""
+__all__ = ["Edge", "ConnectFailure", "SteeringError", "Capability", "weight_matrix"]
 
 
 @dataclass(frozen=True, eq=False)

@@ -65,7 +65,8 @@ import numbers
 
 import numpy as np
 
-from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
+from bbt.base.params import Param
+from steering.base import Capability, ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 
 __all__ = ["CasadiSteering"]
@@ -195,7 +196,29 @@ class CasadiSteering:
     """
 
     name = "casadi"
-    capabilities = frozenset({"nonlinear", "time_varying_gains", "bounds"})
+    capabilities = frozenset({Capability.NONLINEAR, Capability.TIME_VARYING_GAINS,
+                              Capability.BOUNDS})
+    params = (
+        Param("horizon", "int", None, "fixed steps per edge (alias T)", ge=1,
+              derived="the duration rule below"),
+        Param("T", "int", None, "fixed steps per edge (alias of horizon)", ge=1),
+        Param("duration_per_unit", "float", 1.25, "seconds per unit of position distance "
+              "in the horizon rule", gt=0),
+        Param("duration_per_radian", "float", 0.5, "seconds per radian of angle change in "
+              "the horizon rule", ge=0),
+        Param("min_steps", "int", 5, "shortest horizon", ge=1),
+        Param("max_steps", "int", 100, "longest horizon", ge=1),
+        Param("u_min", ("float", "vector"), None, "lower control bound (scalar or per input)"),
+        Param("u_max", ("float", "vector"), None, "upper control bound (scalar or per input)"),
+        Param("time_weight", "float", 0.0, "weight of the duration T*dt in the cost", ge=0),
+        Param("Qf", "matrix", None, "terminal weight of the TV-LQR", derived="Q"),
+        Param("ipopt_options", "dict", None, "extra Ipopt options, e.g. {tol = 1e-9}"),
+        Param("max_iter", "int", 200, "Ipopt iteration limit", ge=1),
+        Param("reach_tol", "float", 1e-6, "largest accepted miss of the target (inf-norm)",
+              gt=0),
+        Param("gains", "str", "auto", "feedback: steady-state LQR, time-varying LQR, or auto "
+              "(lqr for linear models)", choices=("auto", "lqr", "tvlqr")),
+    )
 
     def __init__(self, model, Q=None, R=None, horizon: int | None = None, T: int | None = None,
                  duration_per_unit: float = 1.25, duration_per_radian: float = 0.5,
@@ -248,7 +271,7 @@ class CasadiSteering:
             self._closed_form = ClosedFormLinear(model, R=self.R, Q=self.Q,
                                                  time_weight=self.time_weight,
                                                  max_steps=self.max_steps)
-        self.capabilities = (self.capabilities | {"time_invariant_gains"}
+        self.capabilities = (self.capabilities | {Capability.TIME_INVARIANT_GAINS}
                              if self.gains == "lqr" else self.capabilities)
         if self.horizon is not None and m * self.horizon >= n:  # build (validate options) now
             try:

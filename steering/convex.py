@@ -63,7 +63,9 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .base import ConnectFailure, Edge, SteeringError
+from bbt.base.params import Param
+
+from .base import Capability, ConnectFailure, Edge, SteeringError
 from .linear import ClosedFormLinear
 
 __all__ = ["ConvexLinear"]
@@ -196,7 +198,22 @@ class ConvexLinear:
     """
 
     name = "cvxpy"
-    capabilities = frozenset({"linear", "time_invariant_gains", "bounds"})
+    capabilities = frozenset({Capability.LINEAR, Capability.TIME_INVARIANT_GAINS,
+                              Capability.BOUNDS})
+    params = (
+        Param("time_weight", "float", 1.0, "weight of the duration T*dt in the edge cost "
+              "(nominal speed about sqrt(time_weight / R))", ge=0),
+        Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
+              "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
+        Param("min_steps", "int", None, "shortest horizon", ge=1,
+              derived="the controllability index"),
+        Param("max_steps", "int", 100, "longest horizon", ge=1),
+        Param("u_min", ("float", "vector"), None, "lower control bound (scalar or per input)"),
+        Param("u_max", ("float", "vector"), None, "upper control bound (scalar or per input)"),
+        Param("x_min", ("float", "vector"), None, "lower state bound (scalar or per state)"),
+        Param("x_max", ("float", "vector"), None, "upper state bound (scalar or per state)"),
+        Param("solver", "str", "CLARABEL", "cvxpy solver name"),
+    )
 
     def __init__(
         self,

@@ -49,8 +49,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bbt.base.params import Param
 from bbt.plugins.models.dubins import DubinsModel, wrap_angle
-from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
+from steering.base import Capability, ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 
 __all__ = ["DubinsPath", "DubinsSteering", "dubins_path", "WORDS"]
@@ -314,7 +315,16 @@ class DubinsSteering:
     """
 
     name = "dubins"
-    capabilities = frozenset({"nonlinear", "exact", "time_varying_gains"})
+    capabilities = frozenset({Capability.NONLINEAR, Capability.EXACT,
+                              Capability.TIME_VARYING_GAINS})
+    params = (
+        Param("turning_radius", "float", None, "minimum turning radius (must equal the "
+              "model's)", gt=0, derived="the model's"),
+        Param("dt", "float", None, "time step (must equal the model's)", gt=0,
+              derived="the model's"),
+        Param("gains", "str", "tvlqr", "feedback design", choices=("tvlqr",)),
+        Param("Qf", "matrix", None, "terminal weight of the TV-LQR", derived="Q"),
+    )
 
     def __init__(self, model: DubinsModel | None = None, turning_radius: float | None = None,
                  dt: float | None = None, Q=None, R=None, gains: str = "tvlqr", Qf=None):

@@ -41,10 +41,12 @@ import numbers
 
 import numpy as np
 
-from .base import ConnectFailure, Edge, SteeringError, weight_matrix
+from bbt.base.params import Param
+
+from .base import Capability, ConnectFailure, Edge, SteeringError, weight_matrix
 from .gains import lqr_gain
 
-__all__ = ["ClosedFormLinear", "controllability_index"]
+__all__ = ["ClosedFormCostBound", "ClosedFormLinear", "controllability_index"]
 
 # A Gramian whose condition number exceeds this is treated as numerically singular.
 _MAX_GRAMIAN_COND = 1e13
@@ -144,7 +146,17 @@ class ClosedFormLinear:
     """
 
     name = "closed_form"
-    capabilities = frozenset({"linear", "exact", "time_invariant_gains"})
+    capabilities = frozenset({Capability.LINEAR, Capability.EXACT,
+                              Capability.TIME_INVARIANT_GAINS, Capability.BATCHED})
+    params = (
+        Param("time_weight", "float", 1.0, "weight of the duration T*dt in the edge cost "
+              "(nominal speed about sqrt(time_weight / R))", ge=0),
+        Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
+              "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
+        Param("min_steps", "int", None, "shortest horizon", ge=1,
+              derived="the controllability index"),
+        Param("max_steps", "int", 100, "longest horizon", ge=1),
+    )
 
     def __init__(
         self,
@@ -168,6 +180,8 @@ class ClosedFormLinear:
         if not (np.isfinite(time_weight) and time_weight >= 0):
             raise SteeringError(f"time_weight must be finite and >= 0, got {time_weight!r}")
         self.time_weight = float(time_weight)
+        if self.time_weight > 0:
+            self.capabilities = type(self).capabilities | {Capability.COST_BOUND}
 
         index = controllability_index(A, B)
         if index is None:
@@ -355,6 +369,17 @@ class ClosedFormLinear:
                     return ConnectFailure("non_finite", "the cost is not finite for any T")
         return self._edge_for(x_a, x_b, i)
 
+    def cost_bound(self, c_star: float, max_cap: int = 5000) -> ClosedFormCostBound | None:
+        """A lower bound on the nominal cost of edge paths cheaper than ``c_star``
+        (:class:`ClosedFormCostBound`); ``None`` without a positive time weight."""
+        if not self.time_weight > 0 or not math.isfinite(c_star):
+            return None
+        w, dt = self.time_weight, self.dt
+        T_cap = min(max(int(math.ceil(c_star / (w * dt))), self.controllability_index),
+                    max_cap)
+        return ClosedFormCostBound(self.model.A, self.model.B, self.R, dt, w,
+                                   self.controllability_index, T_cap)
+
     def connect_many(self, pairs) -> list:
         """:meth:`connect` for a sequence of ``(x_a, x_b)`` pairs; the horizon search runs
         for all pairs in one matrix product (same results up to round-off)."""
@@ -436,3 +461,58 @@ class ClosedFormLinear:
             f"horizon={self.horizon!r}, min_steps={self.min_steps}, max_steps={self.max_steps}, "
             f"time_weight={self.time_weight})"
         )
+
+
+class ClosedFormCostBound:
+    """Lower bound on the nominal cost of any closed-form edge path between two states.
+
+    A path of closed-form edges is a feasible control sequence of the same minimum-energy
+    problem, so its cost is at least ``min_T [E_T(a, b) dt + w T dt]`` over the horizons a
+    path could use; with cost below ``c*`` the duration is below ``c* / w``, so horizons
+    ``T_min..T_cap`` (``T_cap = ceil(c* / (w dt))``) are tabulated, and longer ones cost
+    at least ``w (T_cap + 1) dt``.  ``A``, ``B``, ``R``, ``dt``, ``time_weight`` and ``T_min``
+    are those of :class:`ClosedFormLinear` (see :meth:`ClosedFormLinear.cost_bound`).
+    """
+
+    def __init__(self, A, B, R, dt: float, time_weight: float, T_min: int, T_cap: int,
+                 max_cond: float = 1e13, safety: float = 1e-6) -> None:
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float)
+        n = A.shape[0]
+        self.dt, self.w = float(dt), float(time_weight)
+        self.T_min, self.T_cap = int(T_min), int(max(T_cap, T_min))
+        self.safety = float(safety)
+        BRB = B @ np.linalg.solve(np.asarray(R, dtype=float), B.T)
+        BRB = 0.5 * (BRB + BRB.T)
+        Ts = np.arange(self.T_min, self.T_cap + 1)
+        M = np.zeros((Ts.size, n, n))           # E_T(a, b) = |M_T (b - A^T a)|^2
+        AT = np.zeros((Ts.size, n, n))
+        valid = np.zeros(Ts.size, dtype=bool)
+        W = np.zeros((n, n))
+        Ak = np.eye(n)
+        for T in range(1, self.T_cap + 1):      # W_T = A W_{T-1} A' + B R^-1 B'
+            W = A @ W @ A.T + BRB
+            W = 0.5 * (W + W.T)
+            Ak = A @ Ak
+            if T < self.T_min:
+                continue
+            i = T - self.T_min
+            AT[i] = Ak
+            lam, V = np.linalg.eigh(W)
+            if lam[0] > 0 and lam[-1] <= max_cond * lam[0] and np.isfinite(lam).all():
+                M[i] = V.T / np.sqrt(lam)[:, None]
+                valid[i] = True
+        self.Ts, self.M, self.AT, self.valid = Ts, M, AT, valid
+        self.penalty = self.w * self.dt * Ts.astype(float)
+        self.tail = self.w * self.dt * (self.T_cap + 1)
+
+    def __call__(self, Xa, Xb) -> np.ndarray:
+        """Lower bounds for the pairs ``(Xa[i], Xb[i])`` (broadcast, (k, n) -> (k,))."""
+        Xa, Xb = np.broadcast_arrays(np.atleast_2d(np.asarray(Xa, float)),
+                                     np.atleast_2d(np.asarray(Xb, float)))
+        d = Xb[:, None, :] - np.einsum("tij,kj->kti", self.AT, Xa)
+        z = np.einsum("tij,ktj->kti", self.M, d)
+        E = np.where(self.valid[None, :], np.einsum("kti,kti->kt", z, z), 0.0)
+        J = self.dt * E + self.penalty[None, :]
+        lb = np.minimum(J.min(axis=1), self.tail)
+        return lb * (1.0 - self.safety)

@@ -24,7 +24,7 @@ def reference():
 @pytest.mark.parametrize("backend", ["cvxpy", "casadi"])
 def test_env1_same_plan_with_every_backend(reference, backend):
     problem, pc = load_problem(ENV1, [f'steering.backend="{backend}"'])
-    assert type(problem.make_steering()).__name__ != "ClosedFormLinear"
+    assert type(pc.make_steering(problem)).__name__ != "ClosedFormLinear"
     r = plan(problem, pc, seed=0)
     assert r
     assert r.best_cost == pytest.approx(reference.best_cost, rel=1e-8)

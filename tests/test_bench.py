@@ -88,11 +88,11 @@ def planners(tmp_path_factory):
 
 
 def test_planners_every_planner_and_keys(planners):
-    from bbt.plugins.planners import PLANNERS
+    from bbt.base.registry import PLANNERS
 
     assert planners["budgets_s"] == [50.0, 100.0]
     assert planners["configs"] == [str(WALL)]
-    assert [s["planner"] for s in planners["results"]] == list(PLANNERS)
+    assert [s["planner"] for s in planners["results"]] == PLANNERS.names()
     for s in planners["results"]:
         assert s["problem"] == "single-integrator-wall"
         assert s["seeds"] == 1 and s["solved"] == 1, s["planner"]

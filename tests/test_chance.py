@@ -8,15 +8,21 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import norm
 
+from bbt.base.errors import ParameterError, UnknownPluginError
+from bbt.base.protocols import ChanceConstraint
+from bbt.base.registry import CHANCE
 from bbt.engine.environment import Environment, box, polygon
-from bbt.plugins.chance import (
-    METHODS,
-    ChanceConstraint,
-    GaussianBoundChance,
-    MonteCarloChance,
-    chol2,
-    make_chance,
-)
+from bbt.plugins.chance import GaussianBoundChance, MonteCarloChance, chol2
+
+METHODS = ("monte_carlo", "gaussian_bound")
+
+
+def make_chance(method, env, delta, samples=None, seed=None):
+    """Build an evaluator through the registry, as the planner does."""
+    opts = {k: v for k, v in (("samples", samples), ("seed", seed)) if v is not None}
+    if method != "monte_carlo":
+        opts = {}
+    return CHANCE.create(method, env, delta, **opts)
 
 BIG = 1e4  # workspace half-width for "no walls nearby" environments
 
@@ -268,8 +274,11 @@ def test_factory_and_validation(env):
     for m in METHODS:
         c = make_chance(m, env, 0.05, samples=10)
         assert isinstance(c, ChanceConstraint) and c.name == m and c.delta == 0.05
-    with pytest.raises(ValueError, match="monte_carlo.*gaussian_bound"):
+    assert sorted(METHODS) == CHANCE.names()
+    with pytest.raises(UnknownPluginError, match="gaussian_bound.*monte_carlo"):
         make_chance("exact", env, 0.05)
+    with pytest.raises(ParameterError, match="chance.samples: must be >= 1"):
+        make_chance("monte_carlo", env, 0.05, samples=0)
     for bad in (0.0, 1.0, -0.1, 1.5, np.nan):
         with pytest.raises(ValueError):
             make_chance("monte_carlo", env, bad)

@@ -27,7 +27,7 @@ def test_env1_loads_into_typed_problem():
     np.testing.assert_allclose(problem.model.G, np.sqrt(0.1) * np.diag([0.03, 0.03, 0.02, 0.02]))
     np.testing.assert_array_equal(problem.model.C, np.eye(4))
     assert problem.delta == 0.01
-    assert pc.batch_size == 20
+    assert pc.planner_params["batch_size"] == 20 and pc.planner == "bbt"
     assert len(problem.environment.obstacles) == 2
     assert problem.environment.sensing_std(np.array([[5.0, 0.5]]))[0] == 0.01
     assert problem.environment.sensing_std(np.array([[5.0, 3.0]]))[0] == 1.0
@@ -69,8 +69,9 @@ BAD = [
     ("goal out of bounds", "goal.state", [11.0, 8.0, 0.0, 0.0], "goal.state: position"),
     ("inverted sampling box", "sampling.low", [0.0, 11.0, 0.0, 0.0], "sampling: inverted box"),
     ("empty sampling box", "sampling.high", [0.0, 0.0, 0.0, 0.0], "sampling: empty box"),
-    ("unknown backend", "steering.backend", "warp_drive", "steering: "),
-    ("bad backend option", "steering.warp", 9, "steering:"),
+    ("unknown backend", "steering.backend", "warp_drive",
+     "steering.backend: unknown steering backend 'warp_drive'"),
+    ("bad backend option", "steering.warp", 9, "steering.warp: unknown key"),
     ("unknown model", "model.type", "hovercraft", "model.type"),
     ("unknown chance method", "chance.method", "vibes", "chance.method"),
     ("bad box", "environment.obstacles.0.box", [1.0, 1.0, 0.0, 2.0],

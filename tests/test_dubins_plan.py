@@ -21,14 +21,15 @@ def dubins():
 
 
 def test_dubins_problem_is_the_papers(dubins):
-    problem, _ = dubins
+    problem, method = dubins
     m = problem.model
     np.testing.assert_allclose(m.G, np.sqrt(0.1) * np.diag([0.02, 0.02, 0.02]))
     env = problem.environment
     assert env.sensing_std(np.array([[5.0, 0.5]]))[0] == 0.1
     assert env.sensing_std(np.array([[5.0, 3.0]]))[0] == 2.0
-    np.testing.assert_array_equal(problem.Q, 2 * np.eye(3))
-    np.testing.assert_array_equal(problem.R, np.eye(1))
+    Q, R = method.weights(problem)
+    np.testing.assert_array_equal(Q, 2 * np.eye(3))
+    np.testing.assert_array_equal(R, np.eye(1))
 
 
 @pytest.mark.parametrize("planner", ["bbt", "rrbt"])

@@ -12,12 +12,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bbt.api import plan, settings_from_config
+from bbt.api import plan
 from bbt.apps.cli import main
 from bbt.apps.config import load_problem, problem_from_dict
 from bbt.apps.harness.compare import compare
+from bbt.base.errors import ParameterError
+from bbt.base.registry import PLANNERS
+from bbt.base.termination import SampleBudget
 from bbt.engine.graph import Sampler
-from bbt.plugins.planners import PLANNERS, InformedBBT, Termination, get_planner
+from bbt.plugins.planners import InformedBBT
 from bbt.plugins.planners.informed import (
     CostToGo,
     InformedSampler,
@@ -94,8 +97,7 @@ def test_cost_to_go_rejects_negative_costs():
 
 def test_heuristic_equals_dijkstra_after_every_batch_env1(env1):
     problem, pc = env1
-    pl = InformedBBT(problem, seed=0, settings=settings_from_config(pc),
-                     termination=Termination(max_samples=200))
+    pl = InformedBBT(problem, pc, seed=0)
     for _ in range(6):
         pl._new_batch({})
         _same_h(pl.h.values(), dijkstra_cost_to_go(pl.graph, pl.v_goal))
@@ -112,10 +114,9 @@ def exhausted(env1):
         for name, kw in (("bbt", {}), ("rrbt", {}),
                          ("informed", dict(informed_sampling=False)),
                          ("informed-nocontour", dict(informed_sampling=False, contour=None))):
-            cls = get_planner(name.split("-")[0])
-            pl = cls(problem, seed=seed, settings=settings_from_config(pc),
-                     termination=Termination(stop="exhaust", max_samples=60), **kw)
-            out[name, seed] = pl.solve()
+            cls = PLANNERS.get(name.split("-")[0])
+            pl = cls(problem, pc, seed=seed, **kw)
+            out[name, seed] = pl.solve(SampleBudget(60))
     return out
 
 
@@ -178,8 +179,8 @@ def test_no_nominal_path_means_no_propagation(env1):
 
 # -- informed sampling ----------------------------------------------------------------------
 def test_cost_bound_is_below_every_edge_and_path_cost(env1):
-    problem, _ = env1
-    st = problem.make_steering()
+    problem, method = env1
+    st = method.make_steering(problem)
     bound = make_cost_bound(st, 150.0)
     rng = np.random.default_rng(0)
     for i in range(300):
@@ -199,15 +200,15 @@ def test_cost_bound_is_below_every_edge_and_path_cost(env1):
 
 def test_no_bound_for_other_backends(tmp_path):
     problem, pc = load_problem(ROOT / "experiments" / "dubins.toml")
-    pl = InformedBBT(problem, seed=0, settings=settings_from_config(pc))
+    pl = InformedBBT(problem, pc, seed=0)
     assert not pl.informed_sampling
     assert pl.graph.sampler is pl.sampler
-    assert make_cost_bound(problem.make_steering(), 10.0) is None
+    assert make_cost_bound(pc.make_steering(problem), 10.0) is None
 
 
 def test_informed_sampler_rejection_and_fallback(env1):
-    problem, _ = env1
-    st = problem.make_steering()
+    problem, method = env1
+    st = method.make_steering(problem)
     stats = Counter()
     c_star = [math.inf]
     base = Sampler(problem.sample_low, problem.sample_high, problem.environment,
@@ -266,20 +267,19 @@ def test_first_solution_deterministic(env1):
 
 # -- configuration and command line -----------------------------------------------------------
 def test_config_and_registry(env1):
-    assert PLANNERS["informed"] is InformedBBT and get_planner("informed") is InformedBBT
+    assert PLANNERS.get("informed") is InformedBBT
     from bbt.apps.config import parse_toml
 
     data = parse_toml(ENV1)
     data["planner"].update(name="informed", informed_sampling=False)
     problem, pc = problem_from_dict(data)
-    assert pc.name == "informed" and pc.informed_sampling is False
-    assert settings_from_config(pc).informed_sampling is False
+    assert pc.planner == "informed" and pc.planner_params["informed_sampling"] is False
     res = plan(problem, pc, seed=3)
     assert res.planner == "informed" and not res.planner_obj.informed_sampling
     data["planner"]["informed_sampling"] = "maybe"
     with pytest.raises(ValueError, match="informed_sampling"):
         problem_from_dict(data)
-    with pytest.raises(ValueError, match="contour"):
+    with pytest.raises(ParameterError, match="planner.contour: must be >= 0"):
         InformedBBT(problem, contour=-1.0)
 
 

@@ -165,14 +165,14 @@ class _Flaky:
 
 
 def test_failures_inside_planning_are_counted_not_raised():
-    from bbt.plugins.planners import BBT, PlannerSettings, Termination
+    from bbt.base.method import Method
+    from bbt.base.termination import SampleBudget
+    from bbt.plugins.planners import BBT
 
     problem, pc = load_problem(ENV1)
-    flaky = _Flaky(problem.make_steering())
-    pl = BBT(problem, seed=0, steering=flaky,
-             termination=Termination(stop="exhaust", max_samples=80),
-             settings=PlannerSettings(epsilon=1e-3))
-    r = pl.solve()
+    flaky = _Flaky(pc.make_steering(problem))
+    pl = BBT(problem, Method(), seed=0, steering=flaky, epsilon=1e-3)
+    r = pl.solve(SampleBudget(80))
     f = r.stats["edge_failures"]
     assert f["steering_error:RuntimeError"] > 0
     assert f["connect:singular_gramian"] > 0

@@ -31,7 +31,7 @@ def _tree(result):
 
 
 def _run_both(problem, pc, seed, samples, epsilon):
-    pc = pc.model_copy(update={"epsilon": epsilon})
+    pc = pc.with_planner_params(epsilon=epsilon)
     a = plan(problem, pc, planner="bbt", seed=seed, stop="exhaust", max_samples=samples)
     b = plan(problem, pc, planner="rrbt", seed=seed, stop="exhaust", max_samples=samples)
     return a, b
@@ -129,7 +129,7 @@ def test_cost_only_order_cannot_find_env1_plan(env1, seed):
     """Ablation: keeping only the least-cost node per vertex, env1 has no solution even
     after an exhaustive search of 600 samples; with the partial order BBT solves it."""
     problem, pc = env1
-    cost_only = plan(problem, pc.model_copy(update={"order": "cost"}), seed=seed,
+    cost_only = plan(problem, pc.with_planner_params(order="cost"), seed=seed,
                      stop="exhaust", max_samples=600)
     assert not cost_only
     assert cost_only.stats["samples"] == 600

@@ -6,12 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bbt.base.method import Method
 from bbt.base.problem import Goal, Problem
 from bbt.engine.environment import Environment, box
 from bbt.engine.result import build_path
+from bbt.engine.search import Solution
 from bbt.engine.simulate import simulate_plan
 from bbt.plugins.models import double_integrator
-from bbt.plugins.planners import BBT, Solution
+from bbt.plugins.planners import BBT
 
 
 def grazing_problem(margin):
@@ -21,12 +23,14 @@ def grazing_problem(margin):
                    x0=np.array([1.0, 1.97, 0, 0]), P0=P0, Pt0=P0,
                    goal=Goal(state=np.array([6.0, 1.97, 0, 0])), delta=0.05,
                    sample_low=np.zeros(4), sample_high=np.array([10, 10, 0, 0]),
-                   Q=np.eye(4), R=np.eye(2), sensing_margin=margin,
-                   steering_options={"time_weight": 10.0, "max_steps": 60})
+                   sensing_margin=margin)
+
+
+METHOD = Method(steering_params={"time_weight": 10.0, "max_steps": 60})
 
 
 def one_edge_plan(problem):
-    pl = BBT(problem, seed=0)
+    pl = BBT(problem, METHOD, seed=0)
     steered = pl.graph.steer(problem.x0, problem.goal.state)
     eid = pl.graph.add_edge(0, 1, steered)
     sol = Solution(cost=0.0, node_id=-1, edge_ids=[eid], vertex_ids=[0, 1], time_s=0.0,

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
+from bbt.base.method import Method
 from bbt.base.problem import Goal, Problem
 from bbt.engine.environment import Environment, box
 from bbt.engine.propagation import EdgeData, Propagator
@@ -29,18 +30,23 @@ RUNS = 20000
 
 
 def make_problem(env: Environment, chance_samples: int = 1000) -> Problem:
-    return Problem(
+    problem = Problem(
         name="one_edge", model=double_integrator(), environment=env, x0=X0, P0=P0, Pt0=PT0,
         goal=Goal(XG), delta=0.2, sample_low=np.array([-1.0, -1.0, -1.0, -1.0]),
-        sample_high=np.array([7.0, 1.0, 1.0, 1.0]), Q=np.eye(4), R=np.eye(2),
-        chance_samples=chance_samples, chance_seed=3,
+        sample_high=np.array([7.0, 1.0, 1.0, 1.0]),
     )
+    METHODS[id(problem)] = Method(chance_params={"samples": chance_samples, "seed": 3})
+    return problem
+
+
+METHODS: dict = {}
 
 
 def one_edge_plan(problem: Problem) -> PlanPath:
     """PlanPath of the single edge X0 -> XG, beliefs from the reference propagation."""
     model, env = problem.model, problem.environment
-    steer = problem.make_steering()
+    method = METHODS[id(problem)]
+    steer = method.make_steering(problem)
     edge = steer.connect(problem.x0, problem.goal.state)
     assert edge
     pos = np.ascontiguousarray(edge.states[:, list(model.position)])
@@ -48,7 +54,7 @@ def one_edge_plan(problem: Problem) -> PlanPath:
     std = env.sensing_std(pos)
     data = EdgeData(T=edge.steps, pos=pos, clearance=env.clearance(pos), noise_var=std * std,
                     cost=float(edge.cost), K=np.asarray(edge.gains)[0], time_invariant=True)
-    prop = Propagator(model, problem.R, problem.make_chance())
+    prop = Propagator(model, method.weights(problem)[1], method.make_chance(problem))
     pb = prop.reference(problem.P0, problem.Pt0, data)
     T = data.T
     return PlanPath(
@@ -114,7 +120,7 @@ def test_wall_collision_rate_matches_predicted_probability(wall_case):
     N = len(path.controls)
     sim = simulate_plan(path, problem, runs=RUNS, seed=2, noise_at="nominal")
     rate = sim.collision_rate_per_step
-    S = problem.chance_samples
+    S = METHODS[id(problem)].chance_params["samples"]
     # exact probability of the half-plane y <= -WALL_GAP (the rest of the box and the
     # bounds are more than 40 standard deviations away)
     sd_y = np.sqrt(path.P[:, 1, 1])

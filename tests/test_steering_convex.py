@@ -403,9 +403,9 @@ def test_bad_options_raise_steering_error(di, options):
 
 
 def test_bounds_from_problem_file():
-    problem, _ = load_problem(ENV1, ['steering.backend="cvxpy"', "steering.u_max=[4.0, 4.0]",
-                                     "steering.u_min=-4.0"])
-    backend = problem.make_steering()
+    problem, method = load_problem(ENV1, ['steering.backend="cvxpy"',
+                                          "steering.u_max=[4.0, 4.0]", "steering.u_min=-4.0"])
+    backend = method.make_steering(problem)
     assert isinstance(backend, ConvexLinear) and backend.time_weight == 10.0
     np.testing.assert_array_equal(backend.u_min, [-4.0, -4.0])
     with pytest.raises(ConfigError, match="steering"):
@@ -419,7 +419,7 @@ def _plans(**plan_kwargs):
     out = {}
     for backend in ("closed_form", "cvxpy"):
         problem, pc = load_problem(ENV1, [f'steering.backend="{backend}"'])
-        assert problem.steering_backend == backend
+        assert pc.steering == backend
         t = time.perf_counter()
         out[backend] = (plan(problem, pc, seed=0, **plan_kwargs), time.perf_counter() - t)
     return out

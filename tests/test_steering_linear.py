@@ -385,7 +385,10 @@ def test_connect_rejects_wrong_shapes(di_backend):
 
 def test_backend_attributes(di_backend, di):
     assert di_backend.name == "closed_form"
-    assert di_backend.capabilities == frozenset({"linear", "exact", "time_invariant_gains"})
+    assert di_backend.capabilities == frozenset({"linear", "exact", "time_invariant_gains",
+                                                 "batched", "cost_bound"})
+    assert ClosedFormLinear(di, time_weight=0.0).capabilities == frozenset(
+        {"linear", "exact", "time_invariant_gains", "batched"})    # no cost bound without it
     assert di_backend.model is di
     assert di_backend.min_steps == 2
     assert di_backend.max_steps == 100
@@ -460,14 +463,22 @@ def test_get_backend_closed_form(di):
 
 
 def test_get_backend_unknown_option(di):
-    with pytest.raises(SteeringError, match="option"):
+    with pytest.raises(SteeringError, match="steering.horizn: unknown key; did you mean "
+                                            "'horizon'"):
         get_backend("closed_form", model=di, horizn=5)
+    with pytest.raises(SteeringError, match="steering.max_steps: must be >= 1"):
+        get_backend("closed_form", model=di, max_steps=0)
 
 
 def test_register_backend(monkeypatch, di):
-    monkeypatch.setattr(steering, "_REGISTRY", dict(steering._REGISTRY))
+    from bbt.base.params import Param
+    from bbt.base.registry import STEERING
+
+    monkeypatch.setattr(STEERING, "_entries", dict(STEERING._entries))
 
     class Dummy:
+        params = (Param("scale", "float", 1.0, "a scale", gt=0),)
+
         def __init__(self, scale=1.0):
             self.scale = scale
 
@@ -487,7 +498,7 @@ def test_register_backend(monkeypatch, di):
 
 def test_all_exports():
     assert set(steering.__all__) == {
-        "Edge", "ConnectFailure", "SteeringError",
+        "Edge", "ConnectFailure", "SteeringError", "Capability",
         "get_backend", "available_backends", "register_backend",
     }
 

@@ -436,8 +436,8 @@ def test_casadi_unicycle_edges():
 
 
 def test_casadi_car_edges_are_stabilised():
-    problem, _ = load_problem(CAR_TOML)
-    backend = problem.make_steering()
+    problem, method = load_problem(CAR_TOML)
+    backend = method.make_steering(problem)
     model = problem.model
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -506,7 +506,7 @@ def test_casadi_options_are_validated():
                 {"min_steps": 10, "max_steps": 5}, {"ipopt_options": 3}):
         with pytest.raises(SteeringError):
             steering.get_backend("casadi", model=sym, **bad)
-    with pytest.raises(SteeringError, match="accepted options"):
+    with pytest.raises(SteeringError, match="steering.speed: unknown key"):
         steering.get_backend("casadi", model=sym, speed=3)
     with pytest.raises(SteeringError, match="symbolic model"):
         steering.get_backend("casadi", model=DubinsModel())
@@ -533,7 +533,7 @@ def test_config_loads_symbolic_model():
     assert m.state_names == ("x", "y", "th", "v") and m.control_names == ("a", "om")
     assert m.position == (0, 1) and m.angle_indices == (2,) and not m.is_linear
     np.testing.assert_allclose(m.G, np.sqrt(0.1) * np.diag([0.02] * 4))
-    assert isinstance(problem.make_steering(), CasadiSteering)
+    assert isinstance(pc.make_steering(problem), CasadiSteering)
 
 
 @pytest.mark.parametrize("edit, fragment", [

@@ -1,8 +1,10 @@
-"""Command line: ``bbt plan``, ``bbt simulate``, ``bbt compare``, ``bbt demo``
-(also ``python -m bbt``).
+"""Command line: ``bbt plan``, ``bbt simulate``, ``bbt compare``, ``bbt bench``,
+``bbt plugins``, ``bbt demo`` (also ``python -m bbt``).
 
-Exit codes: 0 solved, 1 no solution within the budget, 2 bad input (one line on stderr
-naming the file and the field, no traceback).
+The choices of ``--planner`` / ``--planners`` and the keys ``--set`` accepts come from the
+plugin registries (:mod:`bbt.base.registry`).  Exit codes: 0 solved, 1 no solution within
+the budget, 2 bad input -- any :class:`bbt.base.errors.BBTError` -- with one line on stderr
+naming the file and the field, and no traceback.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT = 0, 1, 2
 
 
 class BadInput(Exception):
-    pass
+    """A command-line argument that cannot be used (exit code 2)."""
 
 
 def _positive_float(s: str) -> float:
@@ -51,20 +53,24 @@ def _atomic_write(path: Path, text: str) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from bbt.base.registry import PLANNERS
+    from bbt.base.termination import STOP_MODES
+
+    planners = PLANNERS.names()
     p = argparse.ArgumentParser(prog="bbt", description="Batch Belief Trees: motion planning "
                                 "under motion and sensing uncertainty.")
     sub = p.add_subparsers(dest="command", required=True)
 
     pp = sub.add_parser("plan", help="plan a problem file")
     pp.add_argument("config", help="problem file (TOML)")
-    pp.add_argument("--planner", choices=["bbt", "rrbt", "informed"], default=None,
+    pp.add_argument("--planner", choices=planners, default=None,
                     help="planner (default: the file's planner.name, else bbt)")
     pp.add_argument("--seed", type=_nonneg_int, default=0, help="sampling seed (default 0)")
     pp.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
                     help="wall-clock budget in seconds")
     pp.add_argument("--samples", type=_nonneg_int, default=None, metavar="N",
                     help="cap on the total number of samples")
-    pp.add_argument("--stop", choices=["first", "time", "exhaust"], default=None,
+    pp.add_argument("--stop", choices=STOP_MODES, default=None,
                     help="first solution | time limit | exhaust samples and queues")
     pp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a problem-file key, e.g. --set chance.delta=0.1")
@@ -82,12 +88,13 @@ def _parser() -> argparse.ArgumentParser:
                         "compare them (resumable; optionally on Dask)")
     pc.add_argument("config", help="problem file (TOML)")
     pc.add_argument("--planners", default="bbt,rrbt", metavar="LIST",
-                    help="comma-separated planners (default bbt,rrbt)")
+                    help=f"comma-separated planners out of {', '.join(planners)} "
+                         "(default bbt,rrbt)")
     pc.add_argument("--seeds", default="5", metavar="N", help="run seeds 0..N-1 (default 5)")
     pc.add_argument("--time-limit", default=None, metavar="S",
                     help="wall-clock budget per run in seconds (required with --stop time)")
     pc.add_argument("--samples", default=None, metavar="N", help="sample budget per run")
-    pc.add_argument("--stop", choices=["first", "time", "exhaust"], default="time",
+    pc.add_argument("--stop", choices=STOP_MODES, default="time",
                     help="stop mode of every run (default: time)")
     pc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a problem-file key, e.g. --set chance.delta=0.1")
@@ -145,6 +152,12 @@ def _parser() -> argparse.ArgumentParser:
                     help="scaling: write the figure")
     pb.add_argument("--json", type=Path, default=None, metavar="FILE")
 
+    pg = sub.add_parser("plugins", help="list the registered planners, steering backends, "
+                        "models and chance evaluators with their parameters")
+    pg.add_argument("kind", nargs="?", choices=["planner", "steering", "model", "chance"],
+                    default=None, help="only this kind (default: all)")
+    pg.add_argument("--markdown", action="store_true", help="a Markdown table (the docs)")
+
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
     pd.add_argument("--seed", type=_nonneg_int, default=0)
@@ -189,6 +202,8 @@ def _summary(result, problem, sim=None) -> str:
                      f" (delta {problem.delta})")
     if result.note:
         lines.append(f"  note: {result.note}")
+    if result.stop_reason:
+        lines.append(f"  stopped by: {result.stop_reason.replace('_', ' ')}")
     lines.append(f"  {s['samples']} samples, {s['vertices']} vertices, {s['edges']} edges, "
                  f"{s['belief_nodes']} belief nodes, {s['propagations']} propagations, "
                  f"{s['pruned']} pruned, {result.elapsed_s:.2f} s")
@@ -201,16 +216,17 @@ def _summary(result, problem, sim=None) -> str:
 
 def _run_plan(args) -> int:
     from bbt.api import plan
-    from bbt.apps.config import ConfigError, apply_overrides, parse_toml, problem_from_dict
+    from bbt.apps.config import apply_overrides, parse_toml, problem_from_dict
+    from bbt.base.errors import BBTError
 
     show = sys.stderr.isatty() if args.progress is None else args.progress
     progress = ProgressLine() if show else None
     try:
         document = apply_overrides(parse_toml(args.config), args.set, str(args.config))
-        problem, pc = problem_from_dict(document, source=str(args.config))
-        result = plan(problem, pc, planner=args.planner, seed=args.seed, stop=args.stop,
+        problem, method = problem_from_dict(document, source=str(args.config))
+        result = plan(problem, method, planner=args.planner, seed=args.seed, stop=args.stop,
                       time_limit=args.time_limit, max_samples=args.samples, progress=progress)
-    except (ConfigError, ValueError) as exc:
+    except BBTError as exc:
         raise BadInput(str(exc)) from None
     finally:
         if progress is not None:
@@ -247,14 +263,15 @@ def _run_plan(args) -> int:
 
 
 def _run_simulate(args) -> int:
-    from bbt.apps.planfile import PlanFileError, load_plan
+    from bbt.apps.planfile import load_plan
+    from bbt.base.errors import BBTError
     from bbt.engine.simulate import simulate_plan
 
     if args.runs < 1:
         raise BadInput("--runs must be at least 1")
     try:
         problem, path, doc = load_plan(args.plan)
-    except PlanFileError as exc:
+    except BBTError as exc:
         raise BadInput(str(exc)) from None
     sim = simulate_plan(path, problem, runs=args.runs, seed=args.seed, noise_at=args.noise_at)
     report = sim.report(path)
@@ -341,9 +358,9 @@ def _run_demo(args) -> int:
 
     cfg = resources.files("bbt") / "examples" / "double_integrator_env1.toml"
     with resources.as_file(cfg) as path:
-        problem, pc = load_problem(path)
+        problem, method = load_problem(path)
     print(f"bbt demo: planning {problem.name} with BBT (seed {args.seed}) ...", flush=True)
-    result = plan(problem, pc, seed=args.seed)
+    result = plan(problem, method, seed=args.seed)
     sim = None
     if result.path is not None and args.validate:
         sim = simulate_plan(result.path, problem, runs=args.validate, seed=args.seed)
@@ -364,8 +381,8 @@ def _run_demo(args) -> int:
 
 
 def _run_compare(args) -> int:
-    from bbt.apps.config import ConfigError
-    from bbt.apps.harness.compare import CompareError, compare
+    from bbt.apps.harness.compare import compare
+    from bbt.base.errors import BBTError
 
     def number(flag, value, conv):
         if value is None:
@@ -390,7 +407,7 @@ def _run_compare(args) -> int:
         res = compare(args.config, args.planners, seeds, time_limit, max_samples=samples,
                       stop=args.stop, overrides=args.set, workers=workers,
                       scheduler=args.scheduler, out=args.out, force=args.force, progress=show)
-    except (ConfigError, CompareError) as exc:
+    except BBTError as exc:
         raise BadInput(str(exc)) from None
     except OSError as exc:
         raise BadInput(f"{args.out}: {exc.strerror or exc}") from None
@@ -407,7 +424,17 @@ def _run_compare(args) -> int:
     return EXIT_SOLVED if res.any_solved else EXIT_NO_SOLUTION
 
 
+def _run_plugins(args) -> int:
+    from bbt.apps.plugins_doc import plugins_markdown, plugins_text
+
+    kinds = [args.kind] if args.kind else None
+    print(plugins_markdown(kinds) if args.markdown else plugins_text(kinds))
+    return EXIT_SOLVED
+
+
 def main(argv: list[str] | None = None) -> int:
+    from bbt.base.errors import BBTError
+
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = _parser()
     args = parser.parse_args(argv)
@@ -422,7 +449,12 @@ def main(argv: list[str] | None = None) -> int:
             return _run_bench(args)
         if args.command == "compare":
             return _run_compare(args)
+        if args.command == "plugins":
+            return _run_plugins(args)
     except BadInput as exc:
+        print(f"bbt: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BBTError as exc:
         print(f"bbt: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

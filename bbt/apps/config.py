@@ -1,12 +1,19 @@
-"""Problem files: TOML, validated into typed models, then into a :class:`bbt.base.problem.Problem`.
+"""Problem files: TOML, validated into a :class:`bbt.base.problem.Problem` (what to plan)
+and a :class:`bbt.base.method.Method` (how).
 
-Unknown keys are errors.  Every error is a :class:`ConfigError` (a ``ValueError``) whose
-message names the file and the field, e.g. ``env.toml: start.cov: must be symmetric``.
-See the README for the full format.
+The tables that describe *what* is planned (``[model]``'s type, ``[noise]``,
+``[sensing]``, ``[environment]``, ``[sampling]``, ``[start]``, ``[goal]``,
+``[chance] delta``) have a fixed schema; the tables that choose *how* (``[model]``'s
+parameters, ``[planner]``, ``[steering]``, ``[chance]``'s evaluator) are checked against
+the declared parameters of the registered plugins (:mod:`bbt.base.registry`), so a new
+plugin's settings are file keys at once.  Unknown keys are errors that name the closest
+valid key.  Every error is a :class:`ConfigError` whose message names the file and the
+field, e.g. ``env.toml: start.cov: must be symmetric``.  See the README for the format.
 """
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
@@ -14,14 +21,13 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from bbt.base.problem import Goal, Problem, ProblemError
+from bbt.base.errors import BBTError, ConfigError, ModelError, ProblemError
+from bbt.base.method import Method
+from bbt.base.params import validate
+from bbt.base.problem import Goal, Problem
+from bbt.base.registry import CHANCE, MODELS, PLANNERS, STEERING
 
-__all__ = ["ConfigError", "load_problem", "problem_from_dict", "parse_toml", "apply_overrides",
-           "PlannerConfig"]
-
-
-class ConfigError(ValueError):
-    """A problem file that cannot be used; the message names the file and the field."""
+__all__ = ["ConfigError", "load_problem", "problem_from_dict", "parse_toml", "apply_overrides"]
 
 
 class _Strict(BaseModel):
@@ -69,22 +75,11 @@ class Region(Shape):
 
 
 class ModelCfg(_Strict):
-    type: Literal["double_integrator", "single_integrator", "dubins", "symbolic"]
-    dt: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 0.1
-    turning_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    dims: Annotated[int, Field(ge=2)] | None = None
-    # type = "symbolic" only (bbt.plugins.models.symbolic.SymbolicModel; expressions parsed safely)
-    states: list[str] | None = None
-    controls: list[str] | None = None
-    dynamics: list[str] | None = None
-    position: list[str] | None = None
-    angles: list[str] | None = None
-    params: dict[str, Number] | None = None
-    measurement: list[str] | None = None
+    """``[model]``: ``type`` names a registered model; the other keys are its declared
+    parameters (checked against the registry, see ``bbt plugins``)."""
 
-
-_SYMBOLIC_KEYS = ("states", "controls", "dynamics", "position", "angles", "params",
-                  "measurement")
+    model_config = ConfigDict(extra="allow", frozen=True)
+    type: str
 
 
 class NoiseCfg(_Strict):
@@ -128,13 +123,18 @@ class GoalCfg(_Strict):
 
 
 class ChanceCfg(_Strict):
+    """``[chance]``: ``delta`` (what) and the evaluator (how): ``method`` names a registered
+    chance evaluator, the other keys are its parameters."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
     delta: Number
-    method: Literal["monte_carlo", "gaussian_bound"] = "monte_carlo"
-    samples: Annotated[int, Field(ge=1)] = 1000
-    seed: int = 0
+    method: str = "monte_carlo"
 
 
 class SteeringCfg(_Strict):
+    """``[steering]``: ``backend`` names a registered backend, the other keys are its
+    parameters."""
+
     model_config = ConfigDict(extra="allow", frozen=True)
     backend: str = "closed_form"
 
@@ -144,24 +144,15 @@ class ControllerCfg(_Strict):
     R: Vector | Matrix | None = None
 
 
-class PlannerConfig(_Strict):
-    """The ``[planner]`` table: planner choice, budgets and tunables."""
+class PlannerCfg(_Strict):
+    """``[planner]``: ``name`` names a registered planner; the budgets; and the parameters
+    of any registered planner (each planner takes those it declares)."""
 
-    name: Literal["bbt", "rrbt", "informed"] = "bbt"
-    batch_size: Annotated[int, Field(ge=1)] = 20
-    rounds_per_batch: Annotated[int, Field(ge=1)] = 4
-    gamma: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 10.0
-    max_radius: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 2.5
-    max_neighbors: Annotated[int, Field(ge=1)] = 10
-    epsilon: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
-    chunk: Annotated[int, Field(ge=1)] = 256
-    reexpand: bool = False
-    order: Literal["partial", "cost"] = "partial"
-    metric_weights: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] | None = None
+    model_config = ConfigDict(extra="allow", frozen=True)
+    name: str = "bbt"
     max_samples: Annotated[int, Field(ge=0)] | None = 1000
     time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     stop: Literal["first", "time", "exhaust"] = "first"
-    informed_sampling: bool = True    # planner "informed" only (bbt.plugins.planners.informed)
 
 
 class ProblemCfg(_Strict):
@@ -176,7 +167,7 @@ class ProblemCfg(_Strict):
     chance: ChanceCfg
     steering: SteeringCfg = SteeringCfg()
     controller: ControllerCfg = ControllerCfg()
-    planner: PlannerConfig = PlannerConfig()
+    planner: PlannerCfg = PlannerCfg()
 
 
 # ------------------------------------------------------------------------------------------
@@ -202,68 +193,94 @@ def _fmt_loc(loc) -> str:
     return out
 
 
+def _plugin_params(registry, name: str, values: dict, where: str, fixed=(),
+                   lenient: bool = False) -> dict:
+    """Validate a plugin table.  A key that another plugin of the kind declares is named
+    so -- or, with ``lenient`` (chance evaluators: harmless), left for that plugin."""
+    own = registry.params(name)
+    for key in list(values):
+        if key not in own:
+            others = [n for n in registry.names() if key in registry.params(n)]
+            if others and lenient:
+                del values[key]
+            elif others:
+                kind = {"model": "type", "steering": "backend", "chance": "method"}[where]
+                which = " | ".join(f'"{o}"' for o in others)
+                raise ProblemError(f"{where}.{key}", f"only for {kind} = {which}, not {name!r}")
+    try:
+        return validate(own, values, where=where, fill_defaults=False, suggest=fixed)
+    except BBTError as exc:
+        field, _, msg = str(exc).partition(": ")
+        raise ProblemError(field, msg) from None
+
+
 def _build_model(cfg: ProblemCfg):
-    from bbt.plugins.models import double_integrator, single_integrator
-
+    """``[model]`` and ``[noise]``: the registered model ``type`` built from its parameters."""
     mt = cfg.model.type
+    if mt not in MODELS:
+        _unknown("model.type", mt, MODELS)
+    values = dict(cfg.model.model_extra or {})
     ps = cfg.noise.process_std
-    if mt == "symbolic":
-        return _build_symbolic(cfg)
-    for key in _SYMBOLIC_KEYS:
-        if getattr(cfg.model, key) is not None:
-            raise ProblemError(f"model.{key}", f'only for type = "symbolic", not {mt!r}')
-    if mt == "double_integrator":
-        if cfg.model.turning_radius is not None or cfg.model.dims is not None:
-            raise ProblemError("model", "double_integrator takes only dt")
-        if ps is not None and len(ps) != 4:
-            raise ProblemError("noise.process_std",
-                               f"double_integrator needs 4 values, got {len(ps)}")
-        return double_integrator(cfg.model.dt, tuple(ps) if ps else (0.03, 0.03, 0.02, 0.02))
-    if mt == "single_integrator":
-        d = cfg.model.dims or (len(ps) if ps else 2)
-        if ps is not None and len(ps) != d:
-            raise ProblemError("noise.process_std", f"single_integrator with {d} dims needs {d} "
-                                                    f"values, got {len(ps)}")
-        return single_integrator(cfg.model.dt, tuple(ps) if ps else (0.03,) * d)
-    # dubins
-    from bbt.plugins.models.dubins import DubinsModel
-
-    if ps is not None and len(ps) != 3:
-        raise ProblemError("noise.process_std", f"dubins needs 3 values, got {len(ps)}")
-    return DubinsModel(dt=cfg.model.dt, turning_radius=cfg.model.turning_radius or 1.0,
-                       process_std=tuple(ps) if ps else (0.02, 0.02, 0.02))
-
-
-def _build_symbolic(cfg: ProblemCfg):
-    """``[model] type = "symbolic"``: a :class:`bbt.plugins.models.symbolic.SymbolicModel`."""
-    from bbt.plugins.models.symbolic import ModelError, SymbolicModel
-
-    mc = cfg.model
-    for key in ("turning_radius", "dims"):
-        if getattr(mc, key) is not None:
-            raise ProblemError(f"model.{key}", 'not used by type = "symbolic"')
-    for key in ("states", "controls", "dynamics", "position"):
-        if getattr(mc, key) is None:
-            raise ProblemError(f"model.{key}", 'required for type = "symbolic"')
-    n = len(mc.states)
-    ps = cfg.noise.process_std
-    if ps is None:
+    if "process_std" in values:
+        raise ProblemError("model.process_std", "set it as noise.process_std")
+    params = _plugin_params(MODELS, mt, values, "model", fixed=("type",))
+    params = {**{k: p.default for k, p in MODELS.params(mt).items()}, **params}
+    if ps is not None:
+        params["process_std"] = list(ps)
+    elif mt == "symbolic":
+        n = len(params.get("states") or ())
         raise ProblemError("noise.process_std",
                            f'required for type = "symbolic" ({n} values, one per state)')
-    if len(ps) != n:
-        raise ProblemError("noise.process_std",
-                           f"the symbolic model has {n} states, got {len(ps)} values")
     try:
-        return SymbolicModel(states=mc.states, controls=mc.controls, dynamics=mc.dynamics,
-                             dt=mc.dt, position=mc.position, process_std=ps,
-                             measurement=mc.measurement, angles=mc.angles or (),
-                             params=mc.params)
+        return MODELS.get(mt)(**params)
     except ModelError as exc:
         where = "noise." if exc.field.startswith("process_std") else "model."
         raise ProblemError(where + exc.field, exc.message) from None
 
 
-def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:
+def _unknown(field: str, name: str, registry) -> None:
+    near = difflib.get_close_matches(str(name), registry.names(), n=1)
+    hint = f"; did you mean {near[0]!r}?" if near else ""
+    raise ProblemError(field, f"unknown {registry.kind} {name!r}{hint} (available: "
+                              f"{', '.join(registry.names())})")
+
+
+def _method(cfg: ProblemCfg, n: int, m: int) -> Method:
+    """The *how* tables as a :class:`Method`."""
+    pc, sc, cc = cfg.planner, cfg.steering, cfg.chance
+    for field, name, reg in (("planner.name", pc.name, PLANNERS),
+                             ("steering.backend", sc.backend, STEERING),
+                             ("chance.method", cc.method, CHANCE)):
+        if name not in reg:
+            _unknown(field, name, reg)
+    planner_params = dict(pc.model_extra or {})
+    try:
+        planner_params = validate(PLANNERS.all_params(), planner_params, where="planner",
+                                  fill_defaults=False,
+                                  suggest=("name", "stop", "time_limit", "max_samples"))
+    except BBTError as exc:
+        field, _, msg = str(exc).partition(": ")
+        raise ProblemError(field, msg) from None
+    mw = planner_params.get("metric_weights")
+    if mw is not None and len(mw) != n:
+        raise ProblemError("planner.metric_weights", f"expected {n} weights")
+    steering_params = _plugin_params(STEERING, sc.backend, dict(sc.model_extra or {}),
+                                     "steering", fixed=("backend",))
+    chance_params = _plugin_params(CHANCE, cc.method, dict(cc.model_extra or {}), "chance",
+                                   fixed=("delta", "method"), lenient=True)
+    Q = _matrix("controller.Q", cfg.controller.Q, n) if cfg.controller.Q is not None else None
+    R = _matrix("controller.R", cfg.controller.R, m) if cfg.controller.R is not None else None
+    try:
+        return Method(planner=pc.name, planner_params=planner_params, steering=sc.backend,
+                      steering_params=steering_params, chance=cc.method,
+                      chance_params=chance_params, Q=Q, R=R, stop=pc.stop,
+                      time_limit=pc.time_limit, max_samples=pc.max_samples)
+    except BBTError as exc:
+        field, _, msg = str(exc).partition(": ")
+        raise ProblemError(field if "." in field else "planner", msg) from None
+
+
+def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     from bbt.engine.environment import Environment
 
     model = _build_model(cfg)
@@ -279,12 +296,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:
         raise ProblemError("environment", str(exc)) from None
     P0 = _matrix("start.cov", cfg.start.cov, n)
     Pt0 = _matrix("start.est_cov", cfg.start.est_cov, n) if cfg.start.est_cov is not None else P0
-    Q = _matrix("controller.Q", cfg.controller.Q, n) if cfg.controller.Q is not None else np.eye(n)
-    R = _matrix("controller.R", cfg.controller.R, m) if cfg.controller.R is not None else np.eye(m)
-    opts = {k: v for k, v in (cfg.steering.model_extra or {}).items()}
-    pc = cfg.planner
-    if pc.metric_weights is not None and len(pc.metric_weights) != n:
-        raise ProblemError("planner.metric_weights", f"expected {n} weights")
+    method = _method(cfg, n, m)
     problem = Problem(
         name=cfg.name, model=model, environment=env, x0=np.asarray(cfg.start.state, float),
         P0=P0, Pt0=Pt0, goal=Goal(
@@ -294,38 +306,73 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, PlannerConfig]:
             max_cov=(_matrix("goal.max_cov", cfg.goal.max_cov, n)
                      if cfg.goal.max_cov is not None else None)),
         delta=cfg.chance.delta, sample_low=np.asarray(cfg.sampling.low, float),
-        sample_high=np.asarray(cfg.sampling.high, float), Q=Q, R=R,
-        sensing_margin=cfg.sensing.margin_sigma, chance_method=cfg.chance.method,
-        chance_samples=cfg.chance.samples,
-        chance_seed=cfg.chance.seed, steering_backend=cfg.steering.backend,
-        steering_options=opts, planner_options=pc.model_dump(), source=source,
+        sample_high=np.asarray(cfg.sampling.high, float),
+        sensing_margin=cfg.sensing.margin_sigma, source=source,
     )
-    # Build the steering backend once to validate its name and options now.
+    method.weights(problem)                 # controller.Q / R: symmetric PSD / PD
+    try:
+        method.make_chance(problem)
+    except BBTError as exc:
+        raise ProblemError("chance", str(exc)) from None
+    method.make_goal_constraint(problem)
+    # Build the steering backend once to validate its options against the model now.
     import steering
 
     try:
-        problem.make_steering()
+        method.make_steering(problem)
     except steering.SteeringError as exc:
         raise ProblemError("steering", str(exc)) from None
-    except TypeError as exc:
-        raise ProblemError("steering", f"bad option for backend {cfg.steering.backend!r}: "
-                                       f"{exc}") from None
-    return problem, pc
+    return problem, method
 
 
-def problem_from_dict(data: dict, source: str = "<dict>") -> tuple[Problem, PlannerConfig]:
-    """Validate a parsed problem document; raises :class:`ConfigError`."""
+def _field_names(loc) -> list[str]:
+    """The keys valid at ``loc`` of a problem document (for "did you mean")."""
+    model = ProblemCfg
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        field = model.model_fields.get(part)
+        if field is None:
+            return []
+        ann = field.annotation
+        nxt = None
+        for cand in (ann, *getattr(ann, "__args__", ())):
+            for c in (cand, *getattr(cand, "__args__", ())):
+                if isinstance(c, type) and issubclass(c, BaseModel):
+                    nxt = c
+        if nxt is None:
+            return []
+        model = nxt
+    return list(model.model_fields)
+
+
+def _pydantic_message(err: dict) -> str:
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        near = difflib.get_close_matches(str(err["loc"][-1]), _field_names(err["loc"]), n=1)
+        return "unknown key" + (f"; did you mean {near[0]!r}?" if near else "")
+    if kind == "missing":
+        return "required key is missing"
+    msg = err["msg"]
+    if kind.startswith("list_type") or "list[" in msg or kind == "union_tag_invalid" or (
+            "valid list" in msg):
+        return ("expected a list of numbers in TOML syntax, e.g. [0.1, 0.2] (on the command "
+                "line: --set key=[0.1,0.2])")
+    return msg
+
+
+def problem_from_dict(data: dict, source: str = "<dict>") -> tuple[Problem, Method]:
+    """Validate a parsed problem document into ``(Problem, Method)``; raises
+    :class:`ConfigError` naming the source and the field."""
     try:
         cfg = ProblemCfg.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = _fmt_loc(err["loc"])
-        msg = err["msg"]
-        if err["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif err["type"] == "missing":
-            msg = "required key is missing"
-        raise ConfigError(f"{source}: {loc}: {msg}") from None
+        errors = exc.errors()
+        # a typo shows up as an unknown key *and* a missing one: report the typo
+        errors.sort(key=lambda e: e["type"] != "extra_forbidden")
+        err = errors[0]
+        raise ConfigError(f"{source}: {_fmt_loc(err['loc'])}: {_pydantic_message(err)}") \
+            from None
     try:
         return _build(cfg, source)
     except ProblemError as exc:
@@ -368,7 +415,7 @@ def apply_overrides(data: dict, overrides: list[str], source: str) -> dict:
 
 
 def load_problem(path: str | Path, overrides: list[str] | None = None):
-    """Read, override and validate a problem file: returns ``(Problem, PlannerConfig)``."""
+    """Read, override and validate a problem file: returns ``(Problem, Method)``."""
     data = parse_toml(path)
     if overrides:
         data = apply_overrides(data, overrides, str(path))

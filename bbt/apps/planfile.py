@@ -20,15 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bbt.base.errors import PlanFileError
 from bbt.engine.result import PlanPath
 
 __all__ = ["SCHEMA", "PlanFileError", "save_plan", "load_plan", "write_json_atomic"]
 
 SCHEMA = "bbt.plan/1"
-
-
-class PlanFileError(ValueError):
-    """A plan file that cannot be used (wrong schema, missing or malformed field)."""
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> None:
@@ -120,7 +117,7 @@ def load_plan(path: str | Path):
                 raise PlanFileError(f"{path}: plan.{k}: contains NaN or infinite numbers")
         A = None if pl.get("A") is None else np.asarray(pl["A"], float)
         B = None if pl.get("B") is None else np.asarray(pl["B"], float)
-        if not getattr(problem.model, "is_linear", True):
+        if not problem.model.is_linear:
             if A is None or A.shape != (N, n, n) or B is None or B.shape != (N, n, m):
                 raise PlanFileError(f"{path}: plan.A/plan.B: the linearisation along the "
                                     "nominal is required for a nonlinear model")

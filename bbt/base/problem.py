@@ -1,30 +1,27 @@
-"""The planning problem: *what* to plan, kept apart from *how* (steering, planner).
+"""The planning problem: *what* to plan, kept apart from *how* (:mod:`bbt.base.method`).
 
-A :class:`Problem` bundles the model, the environment (obstacles, information regions),
-the start belief ``(x0, P0, P~0)``, the goal state, the chance constraint, the sampling box,
-the controller weights and the steering backend's name and options.  It validates
-everything it is given (shapes, symmetric PSD covariances, ``0 < delta < 1``, finite
-numbers, start and goal free) and raises :class:`ProblemError` (a ``ValueError``) naming the
+A :class:`Problem` bundles the model, the environment (obstacles, information regions and
+their sensing), the start belief ``(x0, P0, P~0)``, the goal, the chance constraint's
+bound ``delta`` and the sampling box.  How it is planned -- the planner, the steering
+backend, the chance evaluator, their parameters and the controller weights -- is a
+:class:`bbt.base.method.Method` beside it, as rockit keeps ``ocp`` apart from
+``ocp.method(...)`` and ``ocp.solver(...)``.
+
+It validates everything it is given (shapes, symmetric PSD covariances, ``0 < delta < 1``,
+finite numbers, start and goal free) and raises :class:`ProblemError` naming the
 offending field.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from bbt.base.errors import ProblemError
+
 __all__ = ["ProblemError", "Goal", "Problem", "check_covariance"]
-
-
-class ProblemError(ValueError):
-    """A planning problem that is not well formed; ``field`` names the offending entry."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
 
 def check_covariance(name: str, M: np.ndarray, n: int, *, definite: bool = False) -> np.ndarray:
@@ -76,19 +73,11 @@ class Problem:
     delta: float
     sample_low: np.ndarray
     sample_high: np.ndarray
-    Q: np.ndarray
-    R: np.ndarray
     sensing_margin: float = 1.0
-    chance_method: str = "monte_carlo"
-    chance_samples: int = 1000
-    chance_seed: int = 0
-    steering_backend: str = "closed_form"
-    steering_options: dict = field(default_factory=dict)
-    planner_options: dict = field(default_factory=dict)
     source: str = "<python>"
 
     def __post_init__(self) -> None:
-        n, m = self.model.n, self.model.m
+        n = self.model.n
         x0 = np.asarray(self.x0, dtype=float)
         if x0.shape != (n,) or not np.isfinite(x0).all():
             raise ProblemError("start.state", f"expected {n} finite numbers, got {x0.tolist()}")
@@ -117,10 +106,6 @@ class Problem:
             if not shapely.intersects_xy(goal.region, px, py):
                 raise ProblemError("goal.region", "does not contain the goal position "
                                    f"{[float(px), float(py)]}")
-            if self.chance_method == "gaussian_bound" and not goal.region.equals(
-                    goal.region.convex_hull):
-                raise ProblemError("goal.region", "must be convex with chance.method = "
-                                   "'gaussian_bound'")
         max_cov = None
         if goal.max_cov is not None:
             max_cov = check_covariance("goal.max_cov", goal.max_cov, n)
@@ -137,8 +122,6 @@ class Problem:
             raise ProblemError("sampling", f"inverted box: high[{bad}] < low[{bad}]")
         if not np.any(hi > lo):
             raise ProblemError("sampling", "empty box: high equals low in every dimension")
-        check_covariance("controller.Q", self.Q, n)
-        check_covariance("controller.R", self.R, m, definite=True)
         env = self.environment
         pos = list(self.model.position)
         for nm, x in (("start.state", x0), ("goal.state", g)):
@@ -151,8 +134,6 @@ class Problem:
         if not (np.isfinite(self.sensing_margin) and self.sensing_margin >= 0):
             raise ProblemError("sensing.margin_sigma",
                                f"must be a finite number >= 0, got {self.sensing_margin}")
-        if self.chance_samples < 1:
-            raise ProblemError("chance.samples", "must be at least 1")
         object.__setattr__(self, "x0", x0)
         object.__setattr__(self, "P0", P0)
         object.__setattr__(self, "Pt0", Pt0)
@@ -160,28 +141,3 @@ class Problem:
         object.__setattr__(self, "sample_high", hi)
         object.__setattr__(self, "goal", Goal(state=g, region=goal.region,
                                               probability=goal.probability, max_cov=max_cov))
-
-    # -- factories for the problem's "how" parts -------------------------------------------
-    def make_chance(self):
-        from bbt.plugins.chance import make_chance
-
-        return make_chance(self.chance_method, self.environment, self.delta,
-                           samples=self.chance_samples, seed=self.chance_seed)
-
-    def make_goal_constraint(self):
-        """The :class:`bbt.engine.goal.GoalConstraint` of this problem (inactive if none is set)."""
-        from bbt.engine.goal import GoalConstraint
-
-        return GoalConstraint(region=self.goal.region, probability=self.goal.probability,
-                              max_cov=self.goal.max_cov, method=self.chance_method,
-                              samples=self.chance_samples, seed=self.chance_seed,
-                              position=tuple(self.model.position))
-
-    def make_steering(self):
-        import steering
-
-        opts = dict(self.steering_options)
-        opts.setdefault("model", self.model)
-        opts.setdefault("Q", self.Q)
-        opts.setdefault("R", self.R)
-        return steering.get_backend(self.steering_backend, **opts)

@@ -119,19 +119,11 @@ class Propagator:
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
         self.ny = self.C.shape[0]
-        import inspect
-
-        try:
-            self._decide = "decide" in inspect.signature(chance.probabilities).parameters
-        except (TypeError, ValueError):
-            self._decide = False
 
     def chance_probabilities(self, means, covs, clearance):
         """Collision probabilities for the accept/reject decision (may be upper bounds where
         the evaluator can prove the estimate is below delta; see MonteCarloChance)."""
-        if self._decide:
-            return self.chance.probabilities(means, covs, clearance, decide=True)
-        return self.chance.probabilities(means, covs, clearance)
+        return self.chance.probabilities(means, covs, clearance, decide=True)
 
     # ------------------------------------------------------------------------------------
     def batch(self, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]) -> BatchResult:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bbt.engine.search import Status
+from bbt.base.protocols import Status
 
 __all__ = ["PlanPath", "PlanResult"]
 
@@ -57,6 +57,7 @@ class PlanResult:
     path: PlanPath | None = None
     note: str = ""
     interrupted: bool = False
+    stop_reason: str | None = None
     planner_obj: object = field(default=None, repr=False)
 
     def __bool__(self) -> bool:
@@ -87,7 +88,7 @@ class PlanResult:
             first_solution_propagations=pl.first_solution_propagations,
             best_cost=None if pl.best is None else float(pl.best.cost),
             trace=list(pl.trace), stats=stats, elapsed_s=pl.elapsed(), path=path, note=note,
-            interrupted=pl.interrupted, planner_obj=pl,
+            interrupted=pl.interrupted, stop_reason=pl.stop_reason, planner_obj=pl,
         )
 
     def to_dict(self) -> dict:
@@ -101,6 +102,7 @@ class PlanResult:
             "best_cost": self.best_cost,
             "elapsed_s": self.elapsed_s,
             "interrupted": self.interrupted,
+            "stop_reason": self.stop_reason,
             "trace": [[float(t), float(c)] for t, c in self.trace],
             "stats": self.stats,
             "path": None,
@@ -137,7 +139,7 @@ def build_path(pl, sol) -> PlanPath:
     stds.append(pl.env.sensing_std(pl.problem.x0[list(model.position)][None]))
     starts = [0]
     cost = 0.0
-    nonlinear = not getattr(model, "is_linear", True)
+    nonlinear = not model.is_linear
     for eid in sol.edge_ids:
         ge = g.edges[eid]
         e, data = ge.edge, ge.data

@@ -6,88 +6,29 @@ graph (RRG-D), propagation, chance constraints and the partial order are this on
 
 from __future__ import annotations
 
-import enum
 import signal
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
+from bbt.base.errors import ArgumentError, InputError, ParameterError
+from bbt.base.params import Param, declared, validate
+from bbt.base.protocols import Capability, Model, Status, SteeringBackend, check_protocol
+from bbt.base.termination import (
+    AnyOf,
+    Interrupted,
+    TerminationCondition,
+)
 from bbt.engine import kernels as _kernels
 from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
 from bbt.engine.graph import Graph, Sampler
 from bbt.engine.propagation import REASONS, Propagator
 
-__all__ = ["Status", "Termination", "PlannerSettings", "BeliefPlanner", "Solution"]
-
-
-class Status(enum.Enum):
-    """Outcome of a planning run; truthy only when a solution was found."""
-
-    SOLVED = "solved"
-    NO_SOLUTION = "no_solution"
-
-    def __bool__(self) -> bool:
-        return self is Status.SOLVED
-
-
-STOP_MODES = ("first", "time", "exhaust")
-
-
-@dataclass
-class Termination:
-    """When to stop (composable budgets).
-
-    ``stop``: ``"first"`` stops at the first solution, ``"time"`` runs until ``time_limit``,
-    ``"exhaust"`` runs until the sample budget is used up and both queues are empty.
-    ``time_limit`` (seconds) and ``max_samples`` always apply when set.
-    """
-
-    stop: str = "first"
-    time_limit: float | None = None
-    max_samples: int | None = 1000
-
-    def __post_init__(self) -> None:
-        if self.stop not in STOP_MODES:
-            raise ValueError(f"stop must be one of {', '.join(STOP_MODES)}, got {self.stop!r}")
-        if self.time_limit is not None and not self.time_limit > 0:
-            raise ValueError(f"time_limit must be positive, got {self.time_limit}")
-        if self.max_samples is not None and self.max_samples < 0:
-            raise ValueError(f"max_samples must be >= 0, got {self.max_samples}")
-        if self.stop == "time" and self.time_limit is None:
-            raise ValueError("stop='time' needs a time_limit")
-        if self.stop == "exhaust" and self.max_samples is None:
-            raise ValueError("stop='exhaust' needs a sample budget (max_samples)")
-
-
-@dataclass
-class PlannerSettings:
-    """Tunables shared by the planners (each with its range)."""
-
-    batch_size: int = 20            # m, samples per RRG-D batch (BBT), >= 1
-    rounds_per_batch: int = 4       # BBT: inner-loop rounds before NewBatch, >= 1
-    gamma: float = 10.0             # RRG radius constant, > 0
-    max_radius: float = 2.5         # RRG radius cap (eta), > 0
-    max_neighbors: int = 10         # cap on Near(), >= 1
-    epsilon: float = 0.0            # relaxation of the partial order (RRBT), >= 0
-    chunk: int = 256                # (node, edge) pairs per batched propagation call, >= 1
-    reexpand: bool = False          # re-propagate re-queued nodes along edges already done
-    order: str = "partial"          # "partial" (Bry & Roy) | "cost" (ablation: cost only)
-    metric_weights: list | None = None
-    informed_sampling: bool = True  # informed planner: sample where a path could beat c*
-
-    def __post_init__(self) -> None:
-        for nm, lo in (("batch_size", 1), ("rounds_per_batch", 1), ("max_neighbors", 1),
-                       ("chunk", 1)):
-            if int(getattr(self, nm)) < lo:
-                raise ValueError(f"planner.{nm} must be >= {lo}")
-        for nm in ("gamma", "max_radius"):
-            if not getattr(self, nm) > 0:
-                raise ValueError(f"planner.{nm} must be > 0")
-        if self.epsilon < 0:
-            raise ValueError("planner.epsilon must be >= 0")
+__all__ = ["Status", "BeliefPlanner", "Solution", "ENGINE_PARAMS"]
 
 
 @dataclass
@@ -111,37 +52,101 @@ class RunStats:
     batches: int = 0
 
 
+#: The engine's parameters, shared by every planner built on :class:`BeliefPlanner`.
+ENGINE_PARAMS = (
+    Param("gamma", "float", 10.0, "RRG radius constant: r = min(max_radius, "
+          "gamma (log n / n)^(1/d))", gt=0),
+    Param("max_radius", "float", 2.5, "cap of the RRG near radius (eta), in the sampling "
+          "metric's units", gt=0),
+    Param("max_neighbors", "int", 10, "cap on the number of near vertices connected", ge=1),
+    Param("epsilon", "float", 0.0, "relaxation of the partial order (0: the exact order "
+          "of Bry & Roy)", ge=0),
+    Param("order", "str", "partial", "dominance: partial order on (cost, P, P~), or cost "
+          "only (ablation)", choices=("partial", "cost")),
+    Param("metric_weights", "vector", None, "per-state weights of the nearest-neighbour "
+          "metric", ge=0, derived="1 for positions, scaled for the rest"),
+    Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
+    Param("reexpand", "bool", False, "re-propagate re-queued nodes along edges already "
+          "propagated (Algorithm 1 literally; same result, more work)"),
+)
+
+
 class BeliefPlanner:
-    """Common machinery: graph, belief tree, batched expansion, solutions, budgets."""
+    """Common machinery: graph, belief tree, batched expansion, solutions, termination.
+
+    Parameters
+    ----------
+    problem : bbt.base.problem.Problem
+        What to plan.
+    method : bbt.base.method.Method, optional
+        How: steering backend, chance evaluator, controller weights and the planner
+        parameters (those this planner declares are taken; default ``Method()``).
+    seed : int
+        Sampling seed (the same seed gives every planner the same sample sequence).
+    steering : SteeringBackend, optional
+        A backend object to use instead of the one ``method`` names.
+    progress : callable, optional
+        Called with a dict of counters after every batch (BBT) or sample (RRBT).
+    **params
+        Planner parameters overriding ``method.planner_params`` (see :attr:`params`).
+
+    Subclasses declare their own parameters in a ``params`` tuple (added to
+    :data:`ENGINE_PARAMS`) and implement :meth:`_run`; see the README's example planner.
+    """
 
     name = "base"
+    params = ENGINE_PARAMS
 
-    def __init__(self, problem, *, seed: int = 0, termination: Termination | None = None,
-                 settings: PlannerSettings | None = None, steering=None,
-                 progress=None) -> None:
+    def __init__(self, problem, method=None, *, seed: int = 0, steering=None, progress=None,
+                 **params) -> None:
+        from bbt.base.method import Method
+
         _kernels.warm_up()      # load the compiled kernels before any clock runs
+        if method is None:
+            method = Method()
+        elif not isinstance(method, Method):
+            raise ArgumentError(f"method must be a bbt.Method, got {type(method).__name__}")
         self.problem = problem
+        self.method = method
         self.progress = progress
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ParameterError(f"seed: must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
-        self.term = termination or Termination()
-        self.settings = settings or PlannerSettings()
-        s = self.settings
+        values = {**method.params_for(type(self)), **params}
+        self.settings = SimpleNamespace(**validate(declared(self), values, where="planner"))
+        self._steering_override = steering
+        self._configured = False
+        self.setup()
+
+    # -- the Planner protocol -------------------------------------------------------------
+    def setup(self) -> None:
+        """Build the steering backend, the graph with the start and goal vertices, the
+        belief tree with its root, and the evaluators (idempotent)."""
+        if self._configured:
+            return
+        problem, s = self.problem, self.settings
+        check_protocol(problem.model, Model, "the model")
         self.model = problem.model
         self.env = problem.environment
-        self.steering = steering if steering is not None else problem.make_steering()
-        caps = getattr(self.steering, "capabilities", frozenset())
-        if "linear" in caps and not getattr(self.model, "is_linear", False):
-            raise ValueError(f"steering backend {getattr(self.steering, 'name', '?')!r} "
-                             f"supports linear models only; {self.model.name!r} is not linear")
-        self.chance = problem.make_chance()
-        self.goal_constraint = problem.make_goal_constraint()
+        self.steering = (self._steering_override if self._steering_override is not None
+                         else self.method.make_steering(problem))
+        check_protocol(self.steering, SteeringBackend, "the steering backend")
+        if Capability.LINEAR in self.steering.capabilities and not self.model.is_linear:
+            raise InputError(f"steering backend {self.steering.name!r} supports linear "
+                                f"models only; {self.model.name!r} is not linear")
+        if s.metric_weights is not None and len(s.metric_weights) != self.model.n:
+            raise ParameterError(f"planner.metric_weights: expected {self.model.n} weights "
+                                 f"(one per state), got {len(s.metric_weights)}")
+        self.chance = self.method.make_chance(problem)
+        self.goal_constraint = self.method.make_goal_constraint(problem)
+        _, self.R = self.method.weights(problem)
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
                                self.model.position, seed=self.seed)
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)
         self.tree = BeliefTree(epsilon=s.epsilon, order=s.order)
-        self.prop = Propagator(self.model, problem.R, self.chance,
+        self.prop = Propagator(self.model, self.R, self.chance,
                                margin_sigma=problem.sensing_margin)
         self.stats = RunStats()
         self.v_start = self.graph.add_vertex(problem.x0)
@@ -156,23 +161,63 @@ class BeliefPlanner:
         self.first_solution_time: float | None = None
         self.first_solution_propagations: int | None = None
         self.interrupted = False
-        self._t0 = 0.0
+        self.stop_reason: str | None = None
+        self.term: TerminationCondition = Interrupted()
+        self.sample_budget: int | None = None
+        self._solved_once = False
+        self._lower_bound: float | None = None
+        self._t0 = time.perf_counter()
+        self._configured = True
+        self._setup_search()
+
+    def _setup_search(self) -> None:
+        """Subclass hook: build the planner's own search state (called by :meth:`setup`)."""
+
+    def clear(self) -> None:
+        """Forget the graph, the tree and the solutions; the next solve starts afresh."""
+        self._configured = False
+        self.setup()
+
+    # -- SearchProgress (what termination conditions read) ---------------------------------
+    @property
+    def samples(self) -> int:
+        return self.graph.samples
+
+    @property
+    def best_cost(self) -> float | None:
+        return None if self.best is None else self.best.cost
+
+    def cost_lower_bound(self) -> float | None:
+        """A lower bound on the cost of any solution, where the steering can give one:
+        the nominal cost of the best direct connection from the start to the goal (a
+        path through the graph is a feasible trajectory of the same steering problem, and
+        the feedback cost is nonnegative).  ``None`` if the backend cannot bound it."""
+        if self.best is None or Capability.COST_BOUND not in self.steering.capabilities:
+            return None
+        if self._lower_bound is None:
+            # any better path costs less than the first solution, so a bound tabulated up
+            # to that cost bounds the optimum for the rest of the run
+            bound = self.steering.cost_bound(self.best.cost)
+            if bound is None:
+                return None
+            self._lower_bound = float(bound(self.problem.x0[None],
+                                            self.problem.goal.state[None])[0])
+        return self._lower_bound
 
     # -- budgets ----------------------------------------------------------------------------
     def elapsed(self) -> float:
         return time.perf_counter() - self._t0
 
-    def out_of_time(self) -> bool:
-        return self.term.time_limit is not None and self.elapsed() >= self.term.time_limit
-
     def samples_left(self) -> bool:
-        return self.term.max_samples is None or self.graph.samples < self.term.max_samples
+        """Whether the termination condition's sample budget allows another sample."""
+        return self.sample_budget is None or self.graph.samples < self.sample_budget
 
     def should_stop(self) -> bool:
-        """Terminate: the stop mode's condition or a budget is met."""
-        if self.interrupted or self.out_of_time():
-            return True
-        return self.term.stop == "first" and self.best is not None
+        """The paper's ``Terminate``: whether the termination condition holds now (the
+        reason is kept in :attr:`stop_reason`)."""
+        if self.stop_reason is None:
+            self.stop_reason = self.term.fired(self)
+        return self.stop_reason is not None
 
     # -- the expansion step ------------------------------------------------------------------
     def expand(self, nodes: list[BeliefNode]) -> list[BeliefNode]:
@@ -224,7 +269,7 @@ class BeliefPlanner:
                         added.append(new)
                         if new.vertex == self.v_goal:
                             self._consider_solution(new)
-            if self.out_of_time() or self.interrupted:
+            if self.should_stop():
                 break
         self.stats.expansions += sum(1 for nd in nodes if nd.alive)
         return added
@@ -263,12 +308,31 @@ class BeliefPlanner:
             queue[nid] = None
 
     # -- running -------------------------------------------------------------------------------
-    def solve(self):
-        """Plan until the termination condition; returns a :class:`bbt.engine.result.PlanResult`."""
+    def solve(self, termination: TerminationCondition | None = None):
+        """Plan until ``termination`` holds or the search is exhausted.
+
+        ``termination`` defaults to the method's (``planner.stop``, ``time_limit``,
+        ``max_samples``); an interrupt (Ctrl-C) always stops.  Returns a
+        :class:`bbt.engine.result.PlanResult` (truthy only when solved) whose
+        ``stop_reason`` says what ended the run.  Each call after the first starts a fresh
+        search (:meth:`clear`) with the same seed, so results are reproducible.
+        """
         from bbt.engine.result import PlanResult
 
+        if termination is None:
+            termination = self.method.termination()
+        elif not isinstance(termination, TerminationCondition):
+            raise ArgumentError("termination must be a TerminationCondition (see "
+                                f"bbt.base.termination), got {type(termination).__name__}")
+        if self._solved_once:
+            self.clear()
+        self._solved_once = True
+        self.term = AnyOf(Interrupted(), termination)
+        self.sample_budget = termination.sample_budget
+        self.stop_reason = None
         self._t0 = time.perf_counter()
         if self.start_prob >= self.chance.delta:
+            self.stop_reason = "start_infeasible"
             return PlanResult.from_planner(self, note="the start belief violates the chance "
                                            f"constraint (P = {self.start_prob:.3g})")
         restore = self._catch_sigint()
@@ -278,6 +342,10 @@ class BeliefPlanner:
             self.interrupted = True
         finally:
             restore()
+        if self.interrupted:
+            self.stop_reason = "interrupted"
+        elif self.stop_reason is None:
+            self.stop_reason = "exhausted"
         return PlanResult.from_planner(self)
 
     def _catch_sigint(self):

@@ -18,16 +18,18 @@ where :math:`\mathcal{O}` is the collision set of an :class:`~bbt.engine.environ
   inside is bounded by that of the least likely face half-plane, and the obstacles' and
   walls' bounds are added (Boole's inequality).
 
-Use :func:`make_chance` to build one by name.
+They are registered as the ``chance`` plugins ``monte_carlo`` and ``gaussian_bound``
+(:data:`bbt.base.registry.CHANCE`); ``[chance] method = ...`` picks one.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
-
 import numpy as np
 from scipy.special import ndtr
 
+from bbt.base.errors import ParameterError
+from bbt.base.params import Param
+from bbt.base.protocols import ChanceConstraint
 from bbt.engine import kernels as _kernels
 from bbt.engine.environment import Environment
 
@@ -35,53 +37,14 @@ __all__ = [
     "ChanceConstraint",
     "GaussianBoundChance",
     "MonteCarloChance",
-    "METHODS",
-    "make_chance",
     "chol2",
 ]
-
-METHODS = ("monte_carlo", "gaussian_bound")
-
-
-@runtime_checkable
-class ChanceConstraint(Protocol):
-    """Per-step collision chance constraint ``P(p_k in O) < delta``."""
-
-    name: str
-    delta: float
-
-    def probabilities(
-        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Estimated (or bounded) collision probability per step.
-
-        Parameters
-        ----------
-        means : (S, 2) array_like
-            Position means :math:`\\mu_k`.
-        covs : (S, 2, 2) array_like
-            Position covariances :math:`\\Sigma_k` (symmetric positive semidefinite).
-        clearance : (S,) array_like, optional
-            :meth:`Environment.clearance` of each mean; lets evaluators skip steps that
-            provably cannot collide.
-
-        Returns
-        -------
-        (S,) float ndarray in [0, 1]
-        """
-        ...
-
-    def satisfied(
-        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
-    ) -> np.ndarray:
-        """``probabilities(means, covs, clearance) < delta`` as an (S,) bool array."""
-        ...
 
 
 def _check_delta(delta: float) -> float:
     d = float(delta)
     if not (0.0 < d < 1.0):
-        raise ValueError(f"delta must satisfy 0 < delta < 1, got {delta!r}")
+        raise ParameterError(f"delta must satisfy 0 < delta < 1, got {delta!r}")
     return d
 
 
@@ -167,6 +130,11 @@ class MonteCarloChance:
     """
 
     name = "monte_carlo"
+    params = (
+        Param("samples", "int", 1000, "Monte Carlo samples per step (resolves "
+              "probabilities down to about 1 / samples)", ge=1),
+        Param("seed", "int", 0, "seed of the fixed (common random number) sample", ge=0),
+    )
 
     def __init__(
         self, environment: Environment, delta: float, samples: int = 1000, seed: int = 0
@@ -174,7 +142,7 @@ class MonteCarloChance:
         self.environment = environment
         self.delta = _check_delta(delta)
         if int(samples) != samples or samples < 1:
-            raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
+            raise ParameterError(f"samples must be an integer >= 1, got {samples!r}")
         self.samples = int(samples)
         self.seed = seed
         z = np.random.default_rng(seed).standard_normal((self.samples, 2))
@@ -370,9 +338,11 @@ class GaussianBoundChance:
         return np.where(pos, ndtr(zval), (d >= 0).astype(float))
 
     def probabilities(
-        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
+        self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None,
+        decide: bool = False,
     ) -> np.ndarray:
         """Upper bound on the collision probability per step; see the class docstring.
+        (``decide`` is accepted for the protocol; the bound is always computed in full.)
 
         Parameters
         ----------
@@ -396,38 +366,3 @@ class GaussianBoundChance:
     ) -> np.ndarray:
         """(S,) bool: ``probabilities(...) < delta``."""
         return self.probabilities(means, covs, clearance) < self.delta
-
-
-def make_chance(
-    method: str, environment: Environment, delta: float, samples: int = 1000, seed: int = 0
-) -> ChanceConstraint:
-    """Build a chance-constraint evaluator by name.
-
-    Parameters
-    ----------
-    method : {"monte_carlo", "gaussian_bound"}
-    environment : Environment
-    delta : float
-        ``0 < delta < 1``.
-    samples : int
-        Monte Carlo sample count (``>= 1``; validated for both methods).
-    seed : int
-        Monte Carlo seed.
-
-    Returns
-    -------
-    ChanceConstraint
-
-    Raises
-    ------
-    ValueError
-        Unknown method, or invalid ``delta`` / ``samples``.
-    """
-    _check_delta(delta)
-    if int(samples) != samples or samples < 1:
-        raise ValueError(f"samples must be an integer >= 1, got {samples!r}")
-    if method == "monte_carlo":
-        return MonteCarloChance(environment, delta, samples=samples, seed=seed)
-    if method == "gaussian_bound":
-        return GaussianBoundChance(environment, delta)
-    raise ValueError(f"unknown chance-constraint method {method!r}; choose one of {METHODS}")

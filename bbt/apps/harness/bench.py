@@ -61,7 +61,7 @@ class _NoChance:
     delta = 1.0
     name = "none"
 
-    def probabilities(self, means, covs, clearance=None):
+    def probabilities(self, means, covs, clearance=None, decide=False):
         return np.zeros(len(means))
 
 

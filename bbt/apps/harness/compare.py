@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bbt.base.errors import BBTError, HarnessError
+
 __all__ = ["CompareError", "CompareResult", "compare", "run_one", "sweep_key", "summarize",
            "format_table", "run_filename", "CSV_COLUMNS", "STOP_MODES"]
 
@@ -51,7 +53,7 @@ CSV_COLUMNS = ("planner", "seed", "status", "first_solution_time_s",
                "vertices", "belief_nodes", "elapsed_s")
 
 
-class CompareError(ValueError):
+class CompareError(HarnessError):
     """Bad sweep parameters (unknown planner, no seeds, missing time limit, ...)."""
 
 
@@ -492,7 +494,7 @@ class CompareResult:
 
 
 def _check(planners, seeds, time_limit, max_samples, stop, workers, scheduler):
-    from bbt.plugins.planners import PLANNERS
+    from bbt.base.registry import PLANNERS
 
     if isinstance(planners, str):
         planners = planners.split(",")
@@ -502,7 +504,7 @@ def _check(planners, seeds, time_limit, max_samples, stop, workers, scheduler):
     for p in names:
         if p not in PLANNERS:
             raise CompareError(f"--planners: unknown planner {p!r} "
-                               f"(available: {', '.join(sorted(PLANNERS))})")
+                               f"(available: {', '.join(PLANNERS.names())})")
     if len(set(names)) != len(names):
         raise CompareError(f"--planners: duplicate planner in {','.join(names)}")
     if isinstance(seeds, int | np.integer):
@@ -592,7 +594,6 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
     summary, CSV and figures of the finished runs are written anyway
     (``CompareResult.interrupted`` is set).
     """
-    from bbt.api import termination_from_config
     from bbt.apps.config import load_problem
 
     names, seed_list = _check(planners, seeds, time_limit, max_samples, stop, workers,
@@ -605,8 +606,8 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
         raise CompareError("--time-limit: required with stop 'time' (the default of "
                            "compare), or give planner.time_limit in the file")
     try:
-        termination_from_config(pc, stop=stop, time_limit=time_limit, max_samples=max_samples)
-    except ValueError as exc:
+        pc.termination(stop=stop, time_limit=time_limit, max_samples=max_samples)
+    except BBTError as exc:
         raise CompareError(str(exc)) from None
 
     out = Path(out)

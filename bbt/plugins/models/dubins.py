@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bbt.base.params import Param
+
 __all__ = ["DubinsModel", "wrap_angle"]
 
 _TWO_PI = 2.0 * math.pi
@@ -57,6 +59,14 @@ class DubinsModel:
     control_names: tuple[str, ...] = ("omega",)
     G: np.ndarray = field(init=False, repr=False)
     C: np.ndarray = field(init=False, repr=False)
+
+    params = (
+        Param("dt", "float", 0.1, "time step in seconds (at unit speed the step length)",
+              gt=0),
+        Param("turning_radius", "float", 1.0, "minimum turning radius", gt=0),
+        Param("process_std", "vector", [0.02, 0.02, 0.02], "process noise standard "
+              "deviations of x, y, theta per sqrt(second)", ge=0),
+    )
 
     is_linear = False
     n = 3

@@ -10,6 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.base.errors import ModelError
+from bbt.base.params import Param
+
 __all__ = ["LinearModel", "double_integrator", "single_integrator"]
 
 
@@ -43,19 +46,20 @@ class LinearModel:
     name: str = "linear"
 
     is_linear = True
+    angle_indices: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         n = self.A.shape[0]
         if self.A.shape != (n, n):
-            raise ValueError(f"A must be square, got shape {self.A.shape}")
+            raise ModelError("A", f"must be square, got shape {self.A.shape}")
         if self.B.ndim != 2 or self.B.shape[0] != n:
-            raise ValueError(f"B must have {n} rows, got shape {self.B.shape}")
+            raise ModelError("B", f"must have {n} rows, got shape {self.B.shape}")
         if self.G.ndim != 2 or self.G.shape[0] != n:
-            raise ValueError(f"G must have {n} rows, got shape {self.G.shape}")
+            raise ModelError("G", f"must have {n} rows, got shape {self.G.shape}")
         if self.C.ndim != 2 or self.C.shape[1] != n:
-            raise ValueError(f"C must have {n} columns, got shape {self.C.shape}")
+            raise ModelError("C", f"must have {n} columns, got shape {self.C.shape}")
         if not self.dt > 0:
-            raise ValueError(f"dt must be positive, got {self.dt}")
+            raise ModelError("dt", f"must be positive, got {self.dt}")
         for arr in (self.A, self.B, self.G, self.C):
             arr.setflags(write=False)
 
@@ -86,6 +90,9 @@ def double_integrator(
 
     ``G = sqrt(dt) diag(process_std)`` and ``C = I_4`` as in Zheng & Tsiotras, Sec. V-A.
     """
+    if len(process_std) != 4:
+        raise ModelError("process_std", f"double_integrator needs 4 values, got "
+                                        f"{len(process_std)}")
     A = np.eye(4)
     A[0, 2] = A[1, 3] = dt
     B = np.array([[dt * dt / 2, 0.0], [0.0, dt * dt / 2], [dt, 0.0], [0.0, dt]])
@@ -98,15 +105,31 @@ def double_integrator(
 
 
 def single_integrator(
-    dt: float = 0.1, process_std: tuple[float, ...] = (0.03, 0.03)
+    dt: float = 0.1, process_std: tuple[float, ...] | None = None, dims: int | None = None
 ) -> LinearModel:
-    """A point robot ``x+ = x + u dt`` in as many dimensions as ``process_std`` has."""
-    d = len(process_std)
+    """A point robot ``x+ = x + u dt`` in ``dims`` dimensions (default: as many as
+    ``process_std`` has, else 2); ``process_std`` defaults to 0.03 per dimension."""
+    d = dims if dims is not None else (len(process_std) if process_std is not None else 2)
     if d < 2:
-        raise ValueError("single_integrator needs at least 2 dimensions (x, y)")
+        raise ModelError("dims", "single_integrator needs at least 2 dimensions (x, y)")
+    if process_std is None:
+        process_std = (0.03,) * d
+    if len(process_std) != d:
+        raise ModelError("process_std", f"single_integrator with {d} dims needs {d} values, "
+                                        f"got {len(process_std)}")
     return LinearModel(
         A=np.eye(d), B=dt * np.eye(d), G=np.sqrt(dt) * np.diag(np.asarray(process_std, float)),
         C=np.eye(d), dt=dt, position=(0, 1),
         state_names=tuple(f"x{i}" for i in range(d)),
         control_names=tuple(f"u{i}" for i in range(d)), name="single_integrator",
     )
+
+
+_DT = Param("dt", "float", 0.1, "time step in seconds", gt=0)
+_STD = "process noise standard deviations per state, per sqrt(second): G = sqrt(dt) diag(.)"
+double_integrator.params = (
+    _DT, Param("process_std", "vector", [0.03, 0.03, 0.02, 0.02], _STD, ge=0))
+single_integrator.params = (
+    _DT, Param("process_std", "vector", None, _STD, ge=0, derived="0.03 per dimension"),
+    Param("dims", "int", None, "number of dimensions", ge=2,
+          derived="the length of process_std, else 2"))

@@ -54,24 +54,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from bbt.base.errors import ModelError
+from bbt.base.params import Param
+
 __all__ = ["ModelError", "SymbolicModel", "parse_expression", "FUNCTIONS"]
 
 _TWO_PI = 2.0 * math.pi
 _MAX_EXPR_CHARS = 10_000
 _MAX_DEPTH = 100
 
-
-class ModelError(ValueError):
-    """A symbolic model that cannot be built.
-
-    ``field`` names the offending entry (e.g. ``"dynamics[2]"``) and ``message`` explains,
-    so that the config loader can report ``model.dynamics[2]: ...``.
-    """
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
 
 #: Functions allowed in expressions: name -> (CasADi implementation, number of arguments).
@@ -343,6 +334,21 @@ class SymbolicModel:
 
     The model is frozen after construction (assigning an attribute raises).
     """
+
+    params = (
+        Param("states", "strings", None, "state names, e.g. [\"px\", \"py\", \"th\"]"),
+        Param("controls", "strings", None, "control names"),
+        Param("dynamics", "strings", None, "discrete-time update of every state, as "
+              "expressions of the states, controls, dt and params (** for powers)"),
+        Param("dt", "float", 0.1, "time step in seconds", gt=0),
+        Param("position", "strings", None, "the states that are workspace coordinates"),
+        Param("process_std", "vector", None, "process noise standard deviation per state, "
+              "per sqrt(second)", ge=0),
+        Param("measurement", "strings", None, "linear measurement expressions",
+              derived="the full state"),
+        Param("angles", "strings", [], "states that are angles (wrapped to [-pi, pi))"),
+        Param("params", "numbers", None, "named constants used in the expressions"),
+    )
 
     def __init__(self, states, controls, dynamics, dt: float = 0.1, position=None,
                  process_std=None, measurement=None, angles=(), params=None,

@@ -12,20 +12,28 @@ has beliefs), further batches are drawn until one does or the sample budget is s
 
 from __future__ import annotations
 
+from bbt.base.params import Param
 from bbt.engine.search import BeliefPlanner
 
-__all__ = ["BBT"]
+__all__ = ["BBT", "BATCH_PARAMS"]
+
+#: The batch schedule of Algorithm 1 (BBT and the informed planner).
+BATCH_PARAMS = (
+    Param("batch_size", "int", 20, "m: samples per RRG-D batch", ge=1),
+    Param("rounds_per_batch", "int", 4, "inner-loop rounds before NewBatch", ge=1),
+)
 
 
 class BBT(BeliefPlanner):
     """The Batch Belief Tree planner."""
 
     name = "bbt"
+    params = BATCH_PARAMS
 
     def _new_batch(self, q_next: dict) -> None:
         self.stats.batches += 1
         self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
-                         budget=self.term.max_samples)
+                         budget=self.sample_budget)
         self.report()
 
     def _run(self) -> None:

@@ -124,9 +124,13 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bbt.base.params import Param
+from bbt.base.protocols import Capability
 from bbt.engine.belief import BeliefNode
 from bbt.engine.graph import Graph, Sampler
 from bbt.engine.search import BeliefPlanner
+from bbt.plugins.planners.bbt import BATCH_PARAMS
+from steering.linear import ClosedFormCostBound
 
 __all__ = ["InformedBBT", "CostToGo", "dijkstra_cost_to_go", "ClosedFormCostBound",
            "InformedSampler", "make_cost_bound", "supports_informed_sampling",
@@ -224,82 +228,21 @@ class CostToGo:
 
 # ------------------------------------------------------------------------------------------
 # informed sampling
-class ClosedFormCostBound:
-    """Lower bound on the nominal cost of any closed-form edge path between two states.
+def make_cost_bound(steering, c_star: float):
+    """The steering backend's lower bound on path costs below ``c_star``, or ``None``.
 
-    See the module docstring.  ``A``, ``B``, ``R``, ``dt``, ``time_weight`` and ``T_min``
-    are those of the :class:`steering.linear.ClosedFormLinear` backend; horizons
-    ``T_min..T_cap`` are tabulated (``T_cap`` at most ``max_cap``).
+    Backends with :attr:`~bbt.base.protocols.Capability.COST_BOUND` provide one (the
+    closed-form linear steering with a positive time weight, see
+    :class:`steering.linear.ClosedFormCostBound`).
     """
-
-    def __init__(self, A, B, R, dt: float, time_weight: float, T_min: int, T_cap: int,
-                 max_cond: float = 1e13, safety: float = 1e-6) -> None:
-        A = np.asarray(A, dtype=float)
-        B = np.asarray(B, dtype=float)
-        n = A.shape[0]
-        self.dt, self.w = float(dt), float(time_weight)
-        self.T_min, self.T_cap = int(T_min), int(max(T_cap, T_min))
-        self.safety = float(safety)
-        BRB = B @ np.linalg.solve(np.asarray(R, dtype=float), B.T)
-        BRB = 0.5 * (BRB + BRB.T)
-        Ts = np.arange(self.T_min, self.T_cap + 1)
-        M = np.zeros((Ts.size, n, n))           # E_T(a, b) = |M_T (b - A^T a)|^2
-        AT = np.zeros((Ts.size, n, n))
-        valid = np.zeros(Ts.size, dtype=bool)
-        W = np.zeros((n, n))
-        Ak = np.eye(n)
-        for T in range(1, self.T_cap + 1):      # W_T = A W_{T-1} A' + B R^-1 B'
-            W = A @ W @ A.T + BRB
-            W = 0.5 * (W + W.T)
-            Ak = A @ Ak
-            if T < self.T_min:
-                continue
-            i = T - self.T_min
-            AT[i] = Ak
-            lam, V = np.linalg.eigh(W)
-            if lam[0] > 0 and lam[-1] <= max_cond * lam[0] and np.isfinite(lam).all():
-                M[i] = V.T / np.sqrt(lam)[:, None]
-                valid[i] = True
-        self.Ts, self.M, self.AT, self.valid = Ts, M, AT, valid
-        self.penalty = self.w * self.dt * Ts.astype(float)
-        self.tail = self.w * self.dt * (self.T_cap + 1)
-
-    def __call__(self, Xa, Xb) -> np.ndarray:
-        """Lower bounds for the pairs ``(Xa[i], Xb[i])`` (broadcast, (k, n) -> (k,))."""
-        Xa, Xb = np.broadcast_arrays(np.atleast_2d(np.asarray(Xa, float)),
-                                     np.atleast_2d(np.asarray(Xb, float)))
-        d = Xb[:, None, :] - np.einsum("tij,kj->kti", self.AT, Xa)
-        z = np.einsum("tij,ktj->kti", self.M, d)
-        E = np.where(self.valid[None, :], np.einsum("kti,kti->kt", z, z), 0.0)
-        J = self.dt * E + self.penalty[None, :]
-        lb = np.minimum(J.min(axis=1), self.tail)
-        return lb * (1.0 - self.safety)
-
-
-def make_cost_bound(steering, c_star: float, max_cap: int = 5000):
-    """A :class:`ClosedFormCostBound` for ``steering``, or ``None`` when none is derived.
-
-    Only the closed-form linear backend with a positive time weight gets a bound (see the
-    module docstring); ``T_cap = ceil(c_star / (w dt))``, at most ``max_cap``.
-    """
-    from steering.linear import ClosedFormLinear
-
-    if not isinstance(steering, ClosedFormLinear) or not steering.time_weight > 0:
+    if Capability.COST_BOUND not in steering.capabilities or not math.isfinite(c_star):
         return None
-    if not math.isfinite(c_star):
-        return None
-    w, dt = steering.time_weight, steering.dt
-    T_cap = min(max(int(math.ceil(c_star / (w * dt))), steering.controllability_index),
-                max_cap)
-    return ClosedFormCostBound(steering.model.A, steering.model.B, steering.R, dt, w,
-                               steering.controllability_index, T_cap)
+    return steering.cost_bound(c_star)
 
 
 def supports_informed_sampling(steering) -> bool:
-    """Whether :func:`make_cost_bound` derives a bound for this backend."""
-    from steering.linear import ClosedFormLinear
-
-    return isinstance(steering, ClosedFormLinear) and steering.time_weight > 0
+    """Whether the backend bounds path costs (:attr:`Capability.COST_BOUND`)."""
+    return Capability.COST_BOUND in steering.capabilities
 
 
 class InformedSampler:
@@ -369,28 +312,30 @@ class InformedBBT(BeliefPlanner):
 
     name = "informed"
     best_first = True
+    params = BATCH_PARAMS + (
+        Param("informed_sampling", "bool", True, "after the first solution, sample only "
+              "where a path could beat it (backends with a cost bound)"),
+        Param("contour", "float", DEFAULT_CONTOUR, "f-contour growth factor alpha (unset: "
+              "no contours, plain f-ordered BBT)", ge=0, nullable=True),
+    )
 
-    def __init__(self, problem, *, informed_sampling: bool | None = None,
-                 contour: float | None = DEFAULT_CONTOUR, **kwargs) -> None:
-        super().__init__(problem, **kwargs)
+    def _setup_search(self) -> None:
         self.h = CostToGo(self.graph, self.v_goal)
         self.heuristic_stats: Counter = Counter()
         self._parked: dict[int, dict[int, None]] = {}
         self._heap: list[tuple[float, int]] = []
-        if contour is not None and not contour >= 0:
-            raise ValueError(f"contour must be >= 0 or None, got {contour}")
+        contour = self.settings.contour
         self.contour = contour
         self.limit_L = 0.0 if contour is not None else math.inf
-        want = (getattr(self.settings, "informed_sampling", True) if informed_sampling is None
-                else bool(informed_sampling))
-        self.informed_sampling = bool(want) and supports_informed_sampling(self.steering)
+        self.informed_sampling = (bool(self.settings.informed_sampling)
+                                  and supports_informed_sampling(self.steering))
         if self.informed_sampling:
             self.graph.sampler = InformedSampler(
-                self.sampler, self.steering, problem.x0, problem.goal.state,
-                self.best_cost, self.heuristic_stats)
+                self.sampler, self.steering, self.problem.x0, self.problem.goal.state,
+                self._c_best, self.heuristic_stats)
 
     # -- the heuristic ---------------------------------------------------------------------
-    def best_cost(self) -> float:
+    def _c_best(self) -> float:
         return math.inf if self.best is None else self.best.cost
 
     def f(self, node: BeliefNode) -> float:
@@ -403,10 +348,10 @@ class InformedBBT(BeliefPlanner):
 
     def useless(self, node: BeliefNode) -> bool:
         """True when ``node`` cannot lead to a solution cheaper than the best one."""
-        return self._f_test(node) >= self.best_cost()
+        return self._f_test(node) >= self._c_best()
 
     def _expandable(self, node: BeliefNode) -> bool:
-        return self._f_test(node) < min(self.best_cost(), self.limit_L)
+        return self._f_test(node) < min(self._c_best(), self.limit_L)
 
     def _park(self, node: BeliefNode) -> None:
         self._parked.setdefault(node.vertex, {})[node.id] = None
@@ -470,7 +415,7 @@ class InformedBBT(BeliefPlanner):
     def _new_batch(self, q_next: dict) -> None:
         self.stats.batches += 1
         self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
-                         budget=self.term.max_samples)
+                         budget=self.sample_budget)
         self._revive(self.h.update(), q_next)
         if self.best is None:
             # Before the first solution the contour also widens with every batch: h ignores

@@ -31,7 +31,7 @@ class RRBT(BeliefPlanner):
             if self.should_stop() or not self.samples_left():
                 return
             self.stats.batches += 1
-            self.graph.batch(1, push, budget=self.term.max_samples)
+            self.graph.batch(1, push, budget=self.sample_budget)
             self.report()
             for nid in pending:
                 heapq.heappush(heap, (self.tree.nodes[nid].cost, nid))
