@@ -137,3 +137,18 @@ def test_progress_line_and_demo(tmp_path, capsys):
     assert "solved" in out and str(tmp_path / "demo") in out
     for name in ("plan.png", "belief_tree.png", "result.json"):
         assert (tmp_path / "demo" / name).stat().st_size > 1000
+
+
+@pytest.mark.parametrize("planner", ["bbt", "informed"])
+@pytest.mark.parametrize("seed", [1, 4])
+def test_first_batch_without_start_edge_keeps_sampling(env1, planner, seed):
+    """With ``batch_size = 1`` the first sample of these seeds gives the start vertex no
+    out-edge; Algorithm 1 then draws further batches until one queues a node (it used to
+    stop after one sample with 0 propagations, or, informed, spend the whole budget)."""
+    problem, pc = env1
+    r = plan(problem, pc.model_copy(update={"batch_size": 1}), planner=planner, seed=seed,
+             max_samples=200)
+    pl = r.planner_obj
+    assert pl.stats.batches > 1 and r.stats["propagations"] > 0
+    assert r, r.note
+    assert r.stats["samples"] < 200

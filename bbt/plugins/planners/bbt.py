@@ -28,9 +28,23 @@ class BBT(BeliefPlanner):
                          budget=self.term.max_samples)
         self.report()
 
+    def _fill(self, q_next: dict) -> bool:
+        """Draw batches while ``q_next`` has no alive node and samples remain.
+
+        Returns False when ``Terminate`` holds before such a batch (the caller stops)."""
+        while not any(self.tree.nodes[i].alive for i in q_next) and self.samples_left():
+            if self.should_stop():
+                return False
+            self._new_batch(q_next)
+        return True
+
     def _run(self) -> None:
         q_next: dict[int, None] = {}
         self._new_batch(q_next)
+        # The first batch may give the start vertex no out-edge: keep drawing batches, as
+        # after any round that leaves Q_next empty.
+        if not self._fill(q_next):
+            return
         q_current, q_next = q_next, {}
         rounds = 0
         while q_current:
@@ -44,8 +58,6 @@ class BBT(BeliefPlanner):
             if self.samples_left() and (rounds >= self.settings.rounds_per_batch or not q_next):
                 self._new_batch(q_next)
                 rounds = 0
-            while not any(self.tree.nodes[i].alive for i in q_next) and self.samples_left():
-                if self.should_stop():
-                    return
-                self._new_batch(q_next)
+            if not self._fill(q_next):
+                return
             q_current, q_next = q_next, {}

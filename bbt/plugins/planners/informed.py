@@ -532,6 +532,13 @@ class InformedBBT(BeliefPlanner):
     def _run(self) -> None:
         q_next: dict[int, None] = {}
         self._new_batch(q_next)
+        # The first batch may give the start vertex no out-edge: draw batches until the
+        # root is queued.  (Not until _live: the root's f is above the initial contour, so
+        # it must go through a round, which parks it, before _raise_limit can see it.)
+        while not any(self.tree.nodes[i].alive for i in q_next) and self.samples_left():
+            if self.should_stop():
+                return
+            self._new_batch(q_next)
         q_current, q_next = q_next, {}
         rounds = 0
         while True:
