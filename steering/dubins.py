@@ -310,7 +310,8 @@ class DubinsSteering:
     steps at arc lengths ``s_k = min(k dt, L)`` (the last step shorter; a last step shorter
     than ``1e-9 dt`` is merged into the previous one), nominal controls the mean turning
     rate of each step, ``states[0] == x_a`` and ``states[-1] == x_b`` exactly (headings
-    wrapped to ``[-pi, pi)``), ``cost = L``.
+    wrapped to ``[-pi, pi)``), ``cost = L``, and per-step noise inputs
+    ``G_k = sqrt(dt_k) diag(process_std)`` (:meth:`DubinsModel.noise_input`).
     """
 
     name = "dubins"
@@ -390,6 +391,8 @@ class DubinsSteering:
         states[[0, -1], 2] = wrap_angle(states[[0, -1], 2])
         A, B = self.model.linearize(states[:-1], controls, dts)
         K = tv_lqr(A, B, self.Q, self.R, self.Qf)
-        return Edge(states=states, controls=controls, gains=K, cost=L, A=A, B=B, G=None,
+        # the process noise of each step scales with its duration (the last is shorter)
+        G = self.model.noise_input(dts)
+        return Edge(states=states, controls=controls, gains=K, cost=L, A=A, B=B, G=G,
                     dts=dts, info={"word": path.word, "segments": path.segments.copy(),
                                    "length": L})

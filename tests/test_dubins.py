@@ -272,7 +272,10 @@ def test_connect_nominal_edge(r, dt):
         assert edge.cost == L and T == math.ceil(L / dt)
         assert edge.states.shape == (T + 1, 3) and edge.controls.shape == (T, 1)
         assert edge.gains.shape == (T, 1, 3)
-        assert edge.A.shape == (T, 3, 3) and edge.B.shape == (T, 3, 1) and edge.G is None
+        assert edge.A.shape == (T, 3, 3) and edge.B.shape == (T, 3, 1)
+        # process noise per step, scaled with the step's duration (the last is shorter)
+        np.testing.assert_allclose(edge.G, np.sqrt(edge.dts)[:, None, None]
+                                   * np.diag(model.process_std), rtol=1e-15)
         assert np.array_equal(edge.states[0], x_a) and np.array_equal(edge.states[-1], x_b)
         # step durations: dt, ..., dt, last in (0, dt]; they add up to the length
         assert np.all(edge.dts[:-1] == dt) and 0 < edge.dts[-1] <= dt
@@ -381,5 +384,5 @@ def test_connect_is_deterministic():
     rng = np.random.default_rng(99)
     x_a, x_b = _random_states(rng, 2)
     e1, e2 = steer.connect(x_a, x_b), steer.connect(x_a, x_b)
-    for name in ("states", "controls", "gains", "A", "B", "dts"):
+    for name in ("states", "controls", "gains", "A", "B", "G", "dts"):
         assert np.array_equal(getattr(e1, name), getattr(e2, name))

@@ -51,3 +51,56 @@ def test_dubins_plans_through_information_region_and_validates(dubins, planner):
     k = len(path.states) - 1
     pred, emp = path.P[k][:2, :2], sim.empirical_cov[k][:2, :2]
     assert np.linalg.norm(emp - pred) <= 0.2 * np.linalg.norm(pred)
+
+
+def test_short_last_step_uses_its_own_duration(dubins):
+    """One Dubins edge whose last step is short: the engine's covariance and cost equal a
+    hand recursion with ``G_k = sqrt(dt_k) diag(process_std)`` and feedback-cost weight
+    ``dt_k R`` per step (the last step used to get the full-step ``G`` and ``dt R``)."""
+    from bbt.plugins.planners.bbt import BBT
+
+    problem, _ = dubins
+    m = problem.model
+    pl = BBT(problem, seed=0)
+    xa = problem.x0
+    xb = np.array([6.35, 3.9, 0.3])     # above the information strip: D = 2 I throughout
+    edge, data = pl.graph.steer(xa, xb)
+    dts = edge.dts
+    T, dt = edge.steps, m.dt
+    assert np.all(dts[:-1] == dt) and dts[-1] < 0.5 * dt
+    assert np.all(problem.environment.sensing_std(edge.states[:, :2]) == 2.0)
+    # the hand recursion, step by step
+    std = np.asarray(m.process_std)
+    R = np.asarray(problem.R, float)
+    Pt = problem.Pt0.copy()
+    Ph = problem.P0 - problem.Pt0
+    cost = edge.cost
+    for k in range(T):
+        A, B, K = edge.A[k], edge.B[k], edge.gains[k]
+        G = np.sqrt(dts[k]) * np.diag(std)
+        cost += dts[k] * np.trace(K.T @ R @ K @ Ph)
+        Pm = A @ Pt @ A.T + G @ G.T
+        L = Pm @ np.linalg.inv(Pm + 4.0 * np.eye(3))
+        Pt = (np.eye(3) - L) @ Pm
+        Ph = (A + B @ K) @ Ph @ (A + B @ K).T + L @ Pm
+    P = Ph + Pt
+    res = pl.prop.batch(problem.P0[None], problem.Pt0[None], [data])
+    np.testing.assert_allclose(res.P[0], P, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(res.Pt[0], Pt, rtol=1e-9, atol=1e-15)
+    assert res.cost[0] == pytest.approx(cost, rel=1e-12)
+    ref = pl.prop.reference(problem.P0, problem.Pt0, data)
+    np.testing.assert_allclose(ref.P[-1], P, rtol=1e-9, atol=1e-15)
+    assert ref.cost == pytest.approx(cost, rel=1e-12)
+
+
+def test_model_step_noise_scales_with_step_duration(dubins):
+    """The true process noise of a step of duration h is sqrt(h) diag(std) w (used by the
+    closed-loop simulation for the short last step of an edge)."""
+    m = dubins[0].model
+    rng = np.random.default_rng(0)
+    x, u, w = rng.normal(size=(4, 3)), rng.normal(size=(4, 1)), rng.normal(size=(4, 3))
+    h = np.array([0.1, 0.05, 0.01, 0.1])
+    noise = m.step(x, u, w, dt=h) - m.step(x, u, dt=h)
+    expected = np.sqrt(h)[:, None] * w * np.asarray(m.process_std)
+    np.testing.assert_allclose(noise, expected, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(m.step(x, u, w), m.step(x, u) + w @ m.G.T)

@@ -160,7 +160,7 @@ class Graph:
         for j, k in enumerate(keep):
             edge = edges[k]
             gains = np.asarray(edge.gains)
-            ti = edge.A is None and edge.B is None and ti_cap
+            ti = edge.A is None and edge.B is None and edge.dts is None and ti_cap
             if ti:
                 # one array object per distinct constant gain, so that the propagation can
                 # recognise a batch with a single gain by identity
@@ -169,7 +169,7 @@ class Graph:
             data = EdgeData(
                 T=edge.steps, pos=pos[k], clearance=clear[j], noise_var=std[j] * std[j],
                 cost=float(edge.cost), K=K if ti else gains,
-                A=edge.A, B=edge.B, G=edge.G, time_invariant=ti,
+                A=edge.A, B=edge.B, G=edge.G, dts=edge.dts, time_invariant=ti,
                 depth=depth[j], out_var=out_var,
             )
             out[idx[k]] = (edge, data)

@@ -28,8 +28,10 @@ Edge cost of a belief: ``E[sum_k u_k' R u_k]`` under the policy.  Since ``E[x_ha
 .. math::  E[u_k^T R u_k] = \bar u_k^T R \bar u_k + \mathrm{tr}(K_k^T R K_k \hat P_k),
 
 so the cost added to a node is the steering backend's nominal cost (which already holds
-``dt sum u_bar' R u_bar``, plus its time term) plus ``dt sum_{k=0}^{T-1} tr(K_k' R K_k P^_k)``
-(both sums scaled by ``dt``, approximating ``E int u' R u dt``).
+``dt sum u_bar' R u_bar``, plus its time term) plus ``sum_{k=0}^{T-1} dt_k tr(K_k' R K_k P^_k)``
+(both sums scaled by the step durations, approximating ``E int u' R u dt``; ``dt_k = dt``
+except where an edge has its own step durations ``dts``, e.g. the shorter last step of a
+Dubins edge, whose noise input ``G_k`` is then also the backend's, for that duration).
 
 The chance constraint is checked at every step ``k = 1..T`` on the position marginal of
 ``N(x_bar_k, P_k)``.  :func:`propagate_batch` runs the recursion for many (belief, edge)
@@ -58,8 +60,10 @@ class EdgeData:
     """Everything the belief layer needs about one graph edge, precomputed once.
 
     ``A``, ``B``, ``G``, ``K`` are (T, ...) sequences, or None for the model's constants
-    (``K_const`` then holds the constant gain).  ``noise_var[k]`` is the sensing variance at
-    nominal state ``k`` and ``clearance[k]`` its distance to the nearest obstacle.
+    (``K_const`` then holds the constant gain).  ``dts`` (T,) are the step durations when
+    they are not all the model's ``dt``; they weight the feedback cost of each step.
+    ``noise_var[k]`` is the sensing variance at nominal state ``k`` and ``clearance[k]`` its
+    distance to the nearest obstacle.
     """
 
     T: int
@@ -71,6 +75,7 @@ class EdgeData:
     A: np.ndarray | None = None
     B: np.ndarray | None = None
     G: np.ndarray | None = None
+    dts: np.ndarray | None = None
     time_invariant: bool = True
     depth: np.ndarray | None = None      # (T+1,) depth of the nominal inside its region
     out_var: float | None = None         # sensing variance outside every region
@@ -220,6 +225,13 @@ def propagate_batch(
                 GG[j, : e.T] = e.G @ np.swapaxes(e.G, -1, -2)
         Acl = A + B @ K
         KRK = np.swapaxes(K, -1, -2) @ R @ K
+        if any(e.dts is not None for e in sorted_edges):
+            # R = dt R: a step of duration dt_k weighs dt_k / dt of it
+            w = np.ones((N, Tmax))
+            for j, e in enumerate(sorted_edges):
+                if e.dts is not None:
+                    w[j, : e.T] = np.asarray(e.dts, dtype=float) / prop.model.dt
+            KRK = KRK * w[:, :, None, None]
     else:
         # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
         # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
@@ -342,7 +354,8 @@ def propagate_reference(
         B = model.B if edge.B is None else edge.B[k]
         K = edge.K if edge.time_invariant else edge.K[k]
         G = model.G if edge.G is None else edge.G[k]
-        cost += float(np.trace(K.T @ prop.dtR @ K @ Ph[k]))
+        w = 1.0 if edge.dts is None else float(edge.dts[k]) / model.dt
+        cost += w * float(np.trace(K.T @ prop.dtR @ K @ Ph[k]))
         Pm = A @ Pt[k] @ A.T + G @ G.T
         Acl = A + B @ K
         var = sensing_variance(prop, edge, k + 1, Acl @ Ph[k] @ Acl.T + Pm)

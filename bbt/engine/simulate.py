@@ -4,7 +4,9 @@ Each run draws a true initial state ``x_0 ~ N(x0, P0)`` (split into the estimate
 ``x_hat_0 ~ N(0, P0 - P~0)`` and the estimation error ``~ N(0, P~0)``), then at every step
 
 * applies ``u_k = u_bar_k + K_k x_hat_k``,
-* moves the true state with the model's dynamics and process noise ``G w``,
+* moves the true state with the model's dynamics and process noise ``G w`` (for a model
+  whose ``step`` takes the step's duration, e.g. Dubins, ``G_k w`` for that duration:
+  ``G_k G_k' = (dt_k / dt) G G'``; the filter assumes the same),
 * measures ``y = C x + D v`` with ``D = sigma(p) I``, ``sigma`` the environment's sensing
   noise at the *true* position ``p`` (``noise_at="nominal"`` uses the noise the planner's
   prediction assumed at each step, ``path.noise_std``),
@@ -121,7 +123,7 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
             x = model.step(x, u, w, dt=path.dts[k]) if step_dt else model.step(x, u, w)
         # Kalman filter on the error e = x - x_bar.
         xhat_m = xhat @ A.T + (u - path.controls[k]) @ B.T
-        Pm = A @ Pf @ A.T + GG
+        Pm = A @ Pf @ A.T + (GG * (path.dts[k] / model.dt) if step_dt else GG)
         if noise_at == "true":
             sig = env.sensing_std(np.ascontiguousarray(x[:, pos]))
         else:  # exactly what the prediction assumed at this step

@@ -4,7 +4,10 @@
     y_{k+1}     = y_k + sin(theta_k) dt
     theta_{k+1} = theta_k + u_k dt                      (+ G w_k,  w_k ~ N(0, I_3))
 
-with ``G = sqrt(dt) diag(process_std)`` and full-state measurements ``C = I_3``.
+with ``G = sqrt(dt) diag(process_std)`` and full-state measurements ``C = I_3``.  A step of
+another duration ``dt_k`` (the shorter last step of a Dubins edge) has the noise input
+``G_k = sqrt(dt_k) diag(process_std)`` (:meth:`DubinsModel.noise_input`): the process noise
+covariance scales with the step's duration.
 
 The model is nonlinear; the belief layer works with its linearisation along a nominal
 trajectory (:meth:`DubinsModel.linearize`), where the state *error* ``x - x_bar`` has a
@@ -103,10 +106,11 @@ class DubinsModel:
         x : (..., 3) array
         u : (..., 1) array (a trailing axis of length 1; a scalar is accepted)
         w : (..., 3) array, optional
-            Standard-normal process noise, entering as ``G w``.
+            Standard-normal process noise, entering as ``G w`` (``G_k w`` for a step of
+            duration ``dt_k``, see :meth:`noise_input`).
         dt : float or (...,) array, optional
             Step duration(s) overriding the model's ``dt`` (e.g. the shorter last step of a
-            Dubins edge).  The noise input ``G`` is the model's and is not rescaled.
+            Dubins edge); the noise is scaled to the step's duration.
 
         The heading of the result is not wrapped.
         """
@@ -137,8 +141,18 @@ class DubinsModel:
             w = np.asarray(w, dtype=float)
             if w.ndim == 0 or w.shape[-1] != 3:
                 raise ValueError(f"w must have a trailing axis of length 3, got shape {w.shape}")
-            x_next = x_next + w @ self.G.T
+            noise = w @ self.G.T
+            if dt is not None:          # G_k = sqrt(dt_k / dt) G = sqrt(dt_k) diag(std)
+                noise = np.sqrt(h / self.dt) * noise
+            x_next = x_next + noise
         return x_next
+
+    def noise_input(self, dts) -> np.ndarray:
+        """Per-step noise inputs ``G_k = sqrt(dt_k) diag(process_std)``, shape (T, 3, 3)."""
+        h = np.asarray(dts, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(h)) or np.any(h < 0):
+            raise ValueError("dts must be finite and non-negative")
+        return np.sqrt(h)[:, None, None] * np.diag(self.process_std)[None]
 
     def state_error(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
         """``x - x_ref`` with the heading difference wrapped to ``[-pi, pi)``; batched."""

@@ -537,8 +537,9 @@ class SymbolicModel:
         w : (..., n) array, optional
             Standard-normal process noise, entering as ``G w``.
         dt : float or (...,) array, optional
-            Step duration(s) replacing ``dt`` in the expressions (default the model's);
-            ``G`` is not rescaled.  Angles are not wrapped.
+            Step duration(s) replacing ``dt`` in the expressions (default the model's); the
+            noise is scaled to the step's duration (``G_k = sqrt(dt_k / dt) G``, the process
+            noise covariance is proportional to the duration).  Angles are not wrapped.
         """
         n, m = self.n, self.m
         x = np.asarray(x, dtype=float)
@@ -564,7 +565,11 @@ class SymbolicModel:
             if w.ndim == 0 or w.shape[-1] != self.G.shape[1]:
                 raise ValueError(f"w must have a trailing axis of length {self.G.shape[1]}, "
                                  f"got shape {w.shape}")
-            out = out + w @ self.G.T
+            noise = w @ self.G.T
+            if dt is not None:
+                h = np.broadcast_to(np.asarray(dt, dtype=float), batch)
+                noise = np.sqrt(h / self.dt)[..., None] * noise
+            out = out + noise
         return out
 
     def linearize(self, states, controls, dts=None) -> tuple[np.ndarray, np.ndarray]:
