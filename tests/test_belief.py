@@ -250,7 +250,11 @@ def test_node_dominating_its_own_ancestor_leaves_no_alive_orphan():
     b = tree.append(2, 2 * np.eye(2), np.eye(2), 1.0, parent=a.id, edge=1)   # zero-cost edge
     c = tree.append(1, np.eye(2), np.eye(2), 1.0, parent=b.id, edge=2)       # back at vertex 1
     assert not a.alive and not b.alive
-    assert c is None or all(n.alive for n in tree.path_to(c.id))
+    # c dominated its own ancestor a, pruning the branch it hangs from: it goes with it
+    assert c is None
+    alive = [n for n in tree.nodes if n.alive]
+    assert [n.id for n in alive] == [root.id]
+    assert all(p.alive for n in alive for p in tree.path_to(n.id))
 
 
 batch_op = st.tuples(

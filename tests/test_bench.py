@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -111,9 +112,20 @@ def test_planners_every_planner_and_keys(planners):
             assert 0 <= shares["nearest"] < 1
             assert 0 <= shares["append_belief"] <= shares["bookkeeping"]
         run = s["runs"][0]
-        assert math.isclose(sum(run["shares_first"][c] for c in bench.SHARES), 1.0)
-        assert math.isclose(sum(run["seconds_run"][c] for c in bench.SHARES),
-                            run["seconds_run"]["total"])
+        for key in ("seconds_first", "seconds_run"):
+            sec = run[key]
+            # the wrapped categories are measured (bookkeeping is the remainder, clamped at
+            # 0): they must fit in the run's wall time, and the planner's own loops,
+            # queues and sampling take some of it
+            timed = sum(sec[c] for c in bench.SHARES if c != "bookkeeping")
+            assert all(sec[c] > 0 for c in ("steering", "propagation", "chance")), key
+            assert 0 < timed < sec["total"], key
+            assert sec["bookkeeping"] == pytest.approx(sec["total"] - timed), key
+            assert 0 < sec["append_belief"] < sec["bookkeeping"], key
+        # the first-solution snapshot is taken right after the solution's own clock reading
+        assert (run["first_solution_time_s"] <= run["seconds_first"]["total"]
+                <= run["seconds_run"]["total"])
+        assert run["seconds_first"]["total"] - run["first_solution_time_s"] < 0.1
         assert run["wrapped_calls"]["steering"] > 0 and run["wrapped_calls"]["chance"] > 0
 
 
@@ -133,15 +145,31 @@ def test_planners_skips_casadi_and_unloadable(tmp_path):
 
 
 def test_time_shares_exclusive_nesting():
-    """A wrapped call inside another is charged to the inner category only."""
+    """A wrapped call inside another is charged to the inner category only, and the
+    categories together account for the measured wall time of the outer call."""
+    clock = time.perf_counter
+    spans = {}
+
+    def busy(key):
+        t0 = clock()
+        sum(range(50000))
+        spans[key] = clock() - t0
+
     ts = bench.TimeShares()
-    outer = ts._wrap("propagation", lambda f: f())
-    inner = ts._wrap("chance", lambda: sum(range(20000)))
+    inner = ts._wrap("chance", lambda: busy("inner"))
+    outer = ts._wrap("propagation", lambda f: (busy("outer"), f()))
+    t0 = clock()
     outer(inner)
+    wall = clock() - t0
+    sec = ts.seconds
     assert ts.calls["propagation"] == 1 and ts.calls["chance"] == 1
-    snap = ts.snapshot(total=ts.seconds["propagation"] + ts.seconds["chance"])
-    assert snap["chance"] > 0 and snap["propagation"] >= 0
-    assert snap["bookkeeping"] == pytest.approx(0.0, abs=1e-12)
+    assert sec["chance"] >= spans["inner"]
+    assert spans["outer"] <= sec["propagation"] < spans["outer"] + 0.5 * spans["inner"]
+    assert sec["chance"] + sec["propagation"] <= wall
+    assert sec["chance"] + sec["propagation"] == pytest.approx(wall, rel=0.05, abs=2e-4)
+    snap = ts.snapshot(total=wall)
+    assert (snap["chance"], snap["propagation"]) == (sec["chance"], sec["propagation"])
+    assert 0 <= snap["bookkeeping"] <= 0.05 * wall + 2e-4
 
 
 def test_bench_bad_budgets():

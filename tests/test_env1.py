@@ -11,7 +11,7 @@ import pytest
 from bbt.api import plan
 from bbt.apps.cli import main
 from bbt.apps.config import load_problem
-from bbt.engine.propagation import CHANCE, OK
+from bbt.engine.propagation import CHANCE
 from bbt.engine.simulate import simulate_plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,10 +46,12 @@ def test_straight_route_violates_chance_constraint(solved, env1):
     below = [5.0, 4.0, 0.0, 0.0]
     e1 = _edge_data(pl, problem.x0, below)
     r1 = pl.prop.batch(problem.P0[None], problem.Pt0[None], [e1])
-    if r1.reason[0] == OK:
-        e2 = _edge_data(pl, below, problem.goal.state)
-        r2 = pl.prop.batch(r1.P, r1.Pt, [e2])
-        assert r2.reason[0] == CHANCE
+    assert r1.reason[0] == CHANCE          # already the first leg, towards the gap
+    # and the second leg, from the belief the first one ends with, as well
+    assert np.isfinite(r1.P).all()
+    e2 = _edge_data(pl, below, problem.goal.state)
+    r2 = pl.prop.batch(r1.P, r1.Pt, [e2])
+    assert r2.reason[0] == CHANCE
 
 
 def test_env1_plan_goes_to_information_region_first(solved, env1):
@@ -106,7 +108,15 @@ def test_cli_plan_json_and_plot(tmp_path):
     assert set(d["validation"]) >= {"runs", "collision_rate_max_step", "collision_rate_any"}
     assert d["path"]["max_collision_probability"] < 0.01
     assert len(d["path"]["nominal"][0]) == 4
-    assert d["trace"][0][1] >= d["best_cost"]
+    # the trace: one entry per improvement, later and cheaper each time, ending at the best
+    times = [t for t, _ in d["trace"]]
+    costs = [c for _, c in d["trace"]]
+    assert times and times[0] == d["first_solution_time_s"]
+    assert all(b > a for a, b in zip(times, times[1:], strict=False))
+    assert all(b < a for a, b in zip(costs, costs[1:], strict=False))
+    assert costs[-1] == d["best_cost"] and times[-1] <= d["elapsed_s"]
+    # the plan's cost, re-propagated step by step along its edges, is the best cost
+    assert d["path"]["cost"] == pytest.approx(d["best_cost"], rel=1e-9)
     assert fig.stat().st_size > 10_000
 
 
