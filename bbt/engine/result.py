@@ -91,7 +91,14 @@ class PlanResult:
         )
 
     def to_dict(self) -> dict:
-        """The ``--json`` document (DESIGN.md contract, plus extra fields)."""
+        """The ``--json`` document of ``bbt plan`` (its fields are listed in the README,
+        "The --json document"): ``status``, ``planner``, ``seed``, ``first_solution_time_s``,
+        ``first_solution_propagations``, ``best_cost``, ``elapsed_s``, ``interrupted``,
+        ``trace`` ([time_s, cost] per improvement), ``stats``, ``path`` (None without a
+        solution, else ``vertices``, ``nominal``, ``controls``,
+        ``max_collision_probability``, ``cost``, ``final_cov``, ``goal_probability``,
+        ``enters_information_region``) and ``note`` when there is one; the CLI adds
+        ``problem``, ``config`` and, with ``--validate``, ``validation``."""
         d = {
             "status": self.status.value,
             "planner": self.planner,
