@@ -116,13 +116,21 @@ def test_time_limit_is_kept():
         assert r.elapsed_s <= limit + max(0.1 * limit, 0.2), (limit, r.elapsed_s)
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_stops_and_writes_best_plan(tmp_path):
     out, save = tmp_path / "r.json", tmp_path / "p.json"
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "bbt", "plan", str(ENV1), "--stop", "time", "--time-limit",
          "60", "--samples", "100000", "--json", str(out), "--save", str(save), "--quiet"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # the default SIGINT disposition even when this run ignores SIGINT (a background job
+        # of a non-interactive shell), which the child would inherit (restore_signals=True
+        # restores only SIGPIPE and SIGXFSZ)
+        preexec_fn=_default_sigint)
     # wait until planning is under way (imports and the first solution take ~2-4 s)
     time.sleep(8)
     t0 = time.perf_counter()
