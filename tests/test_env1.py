@@ -162,3 +162,16 @@ def test_first_batch_without_start_edge_keeps_sampling(env1, planner, seed):
     assert pl.stats.batches > 1 and r.stats["propagations"] > 0
     assert r, r.note
     assert r.stats["samples"] < 200
+
+
+@pytest.mark.parametrize(("planner", "seed", "propagations", "cost"), [
+    ("bbt", 3, 1602, 125.45403846574129), ("bbt", 4, 1642, 123.44679094739993),
+    ("informed", 3, 188, 125.45403846574129), ("informed", 4, 109, 123.44679094739993),
+])
+def test_first_solution_pinned(env1, planner, seed, propagations, cost):
+    """Runs whose first batch queues the start: propagation counts and costs recorded before
+    the fix for first batches that queue nothing (which must not change them)."""
+    problem, pc = env1
+    r = plan(problem, pc, planner=planner, seed=seed, stop="first")
+    assert r.stats["propagations"] == propagations
+    assert r.best_cost == pytest.approx(cost, rel=1e-12)
