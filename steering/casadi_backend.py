@@ -200,7 +200,7 @@ class CasadiSteering:
                               Capability.BOUNDS})
     params = (
         Param("horizon", "int", None, "fixed steps per edge (alias T)", ge=1,
-              derived="the duration rule below"),
+              derived="duration_per_unit, duration_per_radian"),
         Param("T", "int", None, "fixed steps per edge (alias of horizon)", ge=1),
         Param("duration_per_unit", "float", 1.25, "seconds per unit of position distance "
               "in the horizon rule", gt=0),

@@ -60,9 +60,9 @@ def test_short_last_step_uses_its_own_duration(dubins):
     ``dt_k R`` per step (the last step used to get the full-step ``G`` and ``dt R``)."""
     from bbt.plugins.planners.bbt import BBT
 
-    problem, _ = dubins
+    problem, method = dubins
     m = problem.model
-    pl = BBT(problem, seed=0)
+    pl = BBT(problem, method, seed=0)
     xa = problem.x0
     xb = np.array([6.35, 3.9, 0.3])     # above the information strip: D = 2 I throughout
     edge, data = pl.graph.steer(xa, xb)
@@ -72,7 +72,7 @@ def test_short_last_step_uses_its_own_duration(dubins):
     assert np.all(problem.environment.sensing_std(edge.states[:, :2]) == 2.0)
     # the hand recursion, step by step
     std = np.asarray(m.process_std)
-    R = np.asarray(problem.R, float)
+    R = np.asarray(method.weights(problem)[1], float)
     Pt = problem.Pt0.copy()
     Ph = problem.P0 - problem.Pt0
     cost = edge.cost

@@ -156,7 +156,7 @@ def test_first_batch_without_start_edge_keeps_sampling(env1, planner, seed):
     out-edge; Algorithm 1 then draws further batches until one queues a node (it used to
     stop after one sample with 0 propagations, or, informed, spend the whole budget)."""
     problem, pc = env1
-    r = plan(problem, pc.model_copy(update={"batch_size": 1}), planner=planner, seed=seed,
+    r = plan(problem, pc.with_planner_params(batch_size=1), planner=planner, seed=seed,
              max_samples=200)
     pl = r.planner_obj
     assert pl.stats.batches > 1 and r.stats["propagations"] > 0

@@ -24,18 +24,41 @@ def plugins_markdown(kinds=None) -> str:
            "`--set table.key=value`.", ""]
     for kind in _kinds(kinds):
         reg = REGISTRIES[kind]
-        out += [f"## {reg.kind}s ({TABLE_KEYS[kind]})", "",
-                "| name | parameter | type | default | range | meaning |",
+        out += [f"## {reg.kind}s ({TABLE_KEYS[kind]})", ""]
+        names = reg.names()
+        common = _common(reg)
+        for name in names:
+            out.append(f"- `{name}`: {_cell(reg.entry(name).summary)}")
+        out += ["", "| name | parameter | type | default | range | meaning |",
                 "|---|---|---|---|---|---|"]
-        for row in reg.describe():
-            p = row["param"]
-            if p is None:
-                out.append(f"| `{row['plugin']}` | | | | | {row['summary']} |")
-                continue
-            out.append(f"| `{row['plugin']}` | `{p.name}` | {p.type_text()} | "
-                       f"{p.default_text()} | {p.range_text()} | {p.doc} |")
+        if common and len(names) > 1:
+            for p in common.values():
+                out.append(_row(f"every {reg.kind}", p))
+        for name in names:
+            for p in reg.params(name).values():
+                if p.name not in common or len(names) == 1:
+                    out.append(_row(f"`{name}`", p))
         out.append("")
     return "\n".join(out).rstrip() + "\n"
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _row(who: str, p) -> str:
+    return (f"| {who} | `{p.name}` | {_cell(p.type_text())} | {_cell(p.default_text())} | "
+            f"{_cell(p.range_text())} | {_cell(p.doc)} |")
+
+
+def _common(reg) -> dict:
+    """The parameters every plugin of the kind shares (the same declaration)."""
+    names = reg.names()
+    if not names:
+        return {}
+    first = reg.params(names[0])
+    return {k: p for k, p in first.items()
+            if all(reg.params(n).get(k) is p for n in names[1:])}
 
 
 def plugins_text(kinds=None) -> str:

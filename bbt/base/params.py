@@ -61,6 +61,8 @@ class Param:
     derived : str, optional
         How the default is derived from the problem when ``default`` is ``None`` (shown in
         the docs table), e.g. ``"from the sampling box"``.
+    required : bool
+        Whether the key must be given (then ``default`` is ``None``).
     """
 
     name: str
@@ -74,6 +76,7 @@ class Param:
     choices: tuple | None = None
     nullable: bool = False
     derived: str | None = None
+    required: bool = False
 
     def __post_init__(self) -> None:
         for k in self.kinds:
@@ -103,6 +106,8 @@ class Param:
         return " or ".join(self.kinds) + (" or unset" if self.nullable else "")
 
     def default_text(self) -> str:
+        if self.required:
+            return "required"
         if self.default is None:
             return self.derived or "unset"
         if isinstance(self.default, bool):
@@ -232,7 +237,9 @@ def validate(params: Mapping[str, Param] | Iterable[Param], values: Mapping[str,
             known = ", ".join(sorted(table)) or "none"
             raise ParameterError(f"{where}.{key}: unknown key{hint} (known: {known})")
         out[key] = table[key].check(value, f"{where}.{key}")
-    if fill_defaults:
-        for key, p in table.items():
+    for key, p in table.items():
+        if p.required and key not in out:
+            raise ParameterError(f"{where}.{key}: required key is missing")
+        if fill_defaults:
             out.setdefault(key, p.default)
     return out

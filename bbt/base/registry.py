@@ -135,7 +135,7 @@ class Registry:
         elif not callable(target):
             raise TypeError(f"a {self.kind} must be a class or a dotted path, got {target!r}")
         for k in (key, *map(self.normalise, aliases)):
-            if k in self._entries and not replace and self._entries[k].target is not target:
+            if k in self._entries and not replace:
                 raise ValueError(f"{self.kind} {k!r} is already registered; pass "
                                  "replace=True to override")
         entry = Entry(key, target, doc=doc, aliases=tuple(aliases))

@@ -64,7 +64,7 @@ ENGINE_PARAMS = (
     Param("order", "str", "partial", "dominance: partial order on (cost, P, P~), or cost "
           "only (ablation)", choices=("partial", "cost")),
     Param("metric_weights", "vector", None, "per-state weights of the nearest-neighbour "
-          "metric", ge=0, derived="1 for positions, scaled for the rest"),
+          "metric", ge=0, derived="1 for every state"),
     Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
     Param("reexpand", "bool", False, "re-propagate re-queued nodes along edges already "
           "propagated (Algorithm 1 literally; same result, more work)"),

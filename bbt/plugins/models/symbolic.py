@@ -336,12 +336,15 @@ class SymbolicModel:
     """
 
     params = (
-        Param("states", "strings", None, "state names, e.g. [\"px\", \"py\", \"th\"]"),
-        Param("controls", "strings", None, "control names"),
+        Param("states", "strings", None, "state names, e.g. [\"px\", \"py\", \"th\"]",
+              required=True),
+        Param("controls", "strings", None, "control names", required=True),
         Param("dynamics", "strings", None, "discrete-time update of every state, as "
-              "expressions of the states, controls, dt and params (** for powers)"),
+              "expressions of the states, controls, dt and params (** for powers)",
+              required=True),
         Param("dt", "float", 0.1, "time step in seconds", gt=0),
-        Param("position", "strings", None, "the states that are workspace coordinates"),
+        Param("position", "strings", None, "the states that are workspace coordinates",
+              required=True),
         Param("process_std", "vector", None, "process noise standard deviation per state, "
               "per sqrt(second)", ge=0),
         Param("measurement", "strings", None, "linear measurement expressions",
