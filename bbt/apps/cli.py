@@ -13,6 +13,8 @@ import os
 import sys
 from pathlib import Path
 
+from bbt.apps.files import atomic_write as _atomic_write
+
 __all__ = ["main"]
 
 EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT = 0, 1, 2
@@ -40,14 +42,6 @@ def _nonneg_int(s: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {s!r}")
     return v
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -14,12 +14,12 @@ an interrupted write never leaves a truncated plan behind.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bbt.apps.files import atomic_write
 from bbt.engine.result import PlanPath
 
 __all__ = ["SCHEMA", "PlanFileError", "save_plan", "load_plan", "write_json_atomic"]
@@ -32,19 +32,8 @@ class PlanFileError(ValueError):
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> None:
-    """Write ``doc`` as JSON to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w") as fh:
-            json.dump(doc, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write ``doc`` as JSON to ``path`` atomically (:func:`bbt.apps.files.atomic_write`)."""
+    atomic_write(path, json.dumps(doc))
 
 
 _ARRAYS = ("vertices", "states", "controls", "gains", "kalman_gains", "noise_std", "dts", "P",

@@ -32,13 +32,14 @@ import logging
 import math
 import os
 import sys
-import uuid
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from bbt.apps.files import atomic_write as _atomic_write
 
 __all__ = ["CompareError", "CompareResult", "compare", "run_one", "sweep_key", "summarize",
            "format_table", "run_filename", "CSV_COLUMNS", "STOP_MODES"]
@@ -157,21 +158,6 @@ def sweep_key(config_path: str | Path, overrides: Sequence[str] | None,
 def run_filename(planner: str, seed: int) -> str:
     """``{planner}-seed{seed}.json``: the record's file name under ``DIR/runs/``."""
     return f"{planner}-seed{int(seed)}.json"
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder + os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with open(tmp, "x", encoding="utf-8", newline="") as fh:   # honours the umask
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _load_record(path: Path, planner: str, seed: int, key: dict) -> dict | None:
