@@ -65,6 +65,7 @@ import numbers
 
 import numpy as np
 
+from bbt.engine.geometry import wrap_angle
 from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 
@@ -288,7 +289,7 @@ class CasadiSteering:
         secs = self.duration_per_unit * d
         if self._angles:
             da = x_b[self._angles] - x_a[self._angles]
-            da = np.mod(da + math.pi, 2 * math.pi) - math.pi
+            da = wrap_angle(da)
             secs += self.duration_per_radian * float(np.abs(da).sum())
         T = math.ceil(secs / self.dt - 1e-9)
         return int(min(max(T, self.min_steps), self.max_steps))
@@ -376,7 +377,7 @@ class CasadiSteering:
         if self._angles:
             x_b = x_b.copy()
             ia = self._angles
-            x_b[ia] = x_a[ia] + (np.mod(x_b[ia] - x_a[ia] + math.pi, 2 * math.pi) - math.pi)
+            x_b[ia] = x_a[ia] + wrap_angle(x_b[ia] - x_a[ia])
         T = self.steps_for(x_a, x_b)
         if m * T < n:  # fewer controls than end constraints: Ipopt would refuse it anyway
             return ConnectFailure("nlp_failed", f"Not_Enough_Degrees_Of_Freedom: {T} steps of "

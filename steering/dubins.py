@@ -49,7 +49,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bbt.plugins.models.dubins import DubinsModel, wrap_angle
+from bbt.engine.geometry import wrap_angle
+from bbt.plugins.models.dubins import DubinsModel
 from steering.base import ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 

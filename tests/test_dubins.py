@@ -12,7 +12,8 @@ import math
 import numpy as np
 import pytest
 
-from bbt.plugins.models.dubins import DubinsModel, wrap_angle
+from bbt.engine.geometry import wrap_angle
+from bbt.plugins.models.dubins import DubinsModel
 from steering.base import ConnectFailure, Edge, SteeringError
 from steering.dubins import WORDS, DubinsPath, DubinsSteering, dubins_path
 

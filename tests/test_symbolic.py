@@ -22,8 +22,9 @@ from hypothesis import strategies as st
 
 import steering
 from bbt.apps.config import ConfigError, load_problem, parse_toml, problem_from_dict
+from bbt.engine.geometry import wrap_angle
 from bbt.plugins.models import double_integrator
-from bbt.plugins.models.dubins import DubinsModel, wrap_angle
+from bbt.plugins.models.dubins import DubinsModel
 from bbt.plugins.models.symbolic import ModelError, SymbolicModel, parse_expression
 from steering.base import ConnectFailure, Edge, SteeringError
 from steering.casadi_backend import CasadiSteering

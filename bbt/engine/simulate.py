@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.engine.geometry import wrap_angle
+
 __all__ = ["SimulationResult", "simulate_plan"]
 
 
@@ -76,7 +78,7 @@ def _wrap_errors(model, err: np.ndarray) -> np.ndarray:
     if ang:
         err = err.copy()
         for i in ang:
-            err[..., i] = (err[..., i] + np.pi) % (2 * np.pi) - np.pi
+            err[..., i] = wrap_angle(err[..., i])
     return err
 
 

@@ -20,18 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bbt.engine.geometry import wrap_angle
+
 __all__ = ["DubinsModel", "wrap_angle"]
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(theta):
-    """Wrap angles to ``[-pi, pi)`` (element-wise; scalars give a float)."""
-    out = np.mod(np.asarray(theta, dtype=float) + math.pi, _TWO_PI) - math.pi
-    # np.mod can round up to exactly 2 pi for tiny negative inputs -> result pi.
-    out = np.where(out >= math.pi, out - _TWO_PI, out)
-    return float(out) if out.ndim == 0 else out
-
 
 @dataclass(frozen=True, eq=False)
 class DubinsModel:

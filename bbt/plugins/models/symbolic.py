@@ -54,9 +54,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from bbt.engine.geometry import wrap_angle
+
 __all__ = ["ModelError", "SymbolicModel", "parse_expression", "FUNCTIONS"]
 
-_TWO_PI = 2.0 * math.pi
 _MAX_EXPR_CHARS = 10_000
 _MAX_DEPTH = 100
 
@@ -616,7 +617,7 @@ class SymbolicModel:
             raise ValueError(f"states must have a trailing axis of length {self.n}, "
                              f"got {e.shape}")
         for i in self.angle_indices:
-            e[..., i] = wrap(e[..., i])
+            e[..., i] = wrap_angle(e[..., i])
         return e
 
     def unwrap_towards(self, x, x_ref) -> np.ndarray:
@@ -626,7 +627,7 @@ class SymbolicModel:
         if self.angle_indices:
             idx = list(self.angle_indices)
             ref = np.asarray(x_ref, dtype=float)
-            x[..., idx] = ref[..., idx] + wrap(x[..., idx] - ref[..., idx])
+            x[..., idx] = ref[..., idx] + wrap_angle(x[..., idx] - ref[..., idx])
         return x
 
 
@@ -654,9 +655,3 @@ def _rebuild(spec: dict, names: list[str]) -> SymbolicModel:
         if spec[key] is not None:
             spec[key] = [_decode(e, names) for e in spec[key]]
     return SymbolicModel(**spec)
-
-
-def wrap(a):
-    """Wrap angles to ``[-pi, pi)`` (element-wise)."""
-    out = np.mod(np.asarray(a, dtype=float) + math.pi, _TWO_PI) - math.pi
-    return np.where(out >= math.pi, out - _TWO_PI, out)
