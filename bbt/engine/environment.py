@@ -26,6 +26,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from bbt.engine import kernels as _kernels
+from bbt.engine.geometry import convex_halfplanes
 
 __all__ = [
     "Environment",
@@ -75,23 +76,6 @@ def _is_convex(poly: Polygon) -> bool:
     e_next = np.roll(e, -1, axis=0)
     cross = e[:, 0] * e_next[:, 1] - e[:, 1] * e_next[:, 0]
     return bool(np.all(cross >= 0) or np.all(cross <= 0))
-
-
-def _hull_halfplanes(poly: Polygon) -> tuple[np.ndarray, np.ndarray]:
-    """Unit outward normals ``a`` (F, 2) and offsets ``b`` (F,) of the convex hull of ``poly``.
-
-    The hull is ``{p : a @ p <= b}``.
-    """
-    hull = shapely.orient_polygons(poly.convex_hull, exterior_cw=False)
-    ring = np.asarray(hull.exterior.coords, dtype=float)
-    v0, v1 = ring[:-1], ring[1:]
-    e = v1 - v0
-    length = np.hypot(e[:, 0], e[:, 1])
-    ok = length > 0
-    v0, e, length = v0[ok], e[ok], length[ok]
-    a = np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]  # right normal of a CCW ring
-    b = np.einsum("ij,ij->i", a, v0)
-    return a, b
 
 
 def _check_polygon(geom: object, what: str) -> Polygon:
@@ -200,7 +184,7 @@ class Environment:
     def _build(self) -> None:
         obs = self.obstacles
         self.convex = tuple(_is_convex(o) for o in obs)
-        self._obstacle_halfplanes = tuple(_hull_halfplanes(o) for o in obs)
+        self._obstacle_halfplanes = tuple(convex_halfplanes(o) for o in obs)
         for a, b in self._obstacle_halfplanes:
             a.setflags(write=False)
             b.setflags(write=False)

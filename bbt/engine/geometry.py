@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import shapely
 
-__all__ = ["wrap_angle"]
+__all__ = ["wrap_angle", "convex_halfplanes"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -25,3 +26,20 @@ def wrap_angle(theta):
     out = np.where(out >= math.pi, out - _TWO_PI, out)
     return float(out) if out.ndim == 0 else out
 
+
+def convex_halfplanes(poly) -> tuple[np.ndarray, np.ndarray]:
+    """Unit outward normals ``a`` (F, 2) and offsets ``b`` (F,) of the convex hull of ``poly``.
+
+    The hull (a shapely polygon's, taken as it is for a convex one) is
+    ``{p : a @ p <= b}``, one row per face; faces of zero length are dropped.
+    """
+    hull = shapely.orient_polygons(poly.convex_hull, exterior_cw=False)
+    ring = np.asarray(hull.exterior.coords, dtype=float)
+    v0, v1 = ring[:-1], ring[1:]
+    e = v1 - v0
+    length = np.hypot(e[:, 0], e[:, 1])
+    ok = length > 0
+    v0, e, length = v0[ok], e[ok], length[ok]
+    a = np.column_stack([e[:, 1], -e[:, 0]]) / length[:, None]  # right normal of a CCW ring
+    b = np.einsum("ij,ij->i", a, v0)
+    return a, b

@@ -23,21 +23,9 @@ import numpy as np
 import shapely
 from scipy.special import ndtr
 
+from bbt.engine.geometry import convex_halfplanes
+
 __all__ = ["GoalConstraint"]
-
-
-def _halfplanes(poly) -> tuple[np.ndarray, np.ndarray]:
-    """Outward unit normals ``a`` and offsets ``b`` of a convex polygon, ``{p: a p <= b}``."""
-    ring = shapely.geometry.polygon.orient(poly, sign=1.0).exterior.coords
-    pts = np.asarray(ring)[:-1]
-    nxt = np.roll(pts, -1, axis=0)
-    edge = nxt - pts
-    keep = np.linalg.norm(edge, axis=1) > 0
-    pts, edge = pts[keep], edge[keep]
-    a = np.stack([edge[:, 1], -edge[:, 0]], axis=1)   # outward for a counter-clockwise ring
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    b = np.einsum("ij,ij->i", a, pts)
-    return a, b
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,7 +53,7 @@ class GoalConstraint:
         z = np.random.default_rng(self.seed + 7919).standard_normal((self.samples, 2))
         object.__setattr__(self, "_z", z)
         if self.region is not None:
-            object.__setattr__(self, "_hp", _halfplanes(self.region.convex_hull))
+            object.__setattr__(self, "_hp", convex_halfplanes(self.region))
             shapely.prepare(self.region)
 
     @property
