@@ -49,18 +49,6 @@ def test_check_probability_and_max_cov():
     assert not GoalConstraint().active
 
 
-def test_bad_goal_constraints():
-    with pytest.raises(ValueError, match="go together"):
-        GoalConstraint(region=box(0, 0, 1, 1))
-    with pytest.raises(ValueError, match="strictly between"):
-        GoalConstraint(region=box(0, 0, 1, 1), probability=1.0)
-    from shapely.geometry import Polygon
-
-    L = Polygon([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)])
-    with pytest.raises(ValueError, match="convex"):
-        GoalConstraint(region=L, probability=0.5, method="gaussian_bound")
-
-
 # --- end to end on the wall map ------------------------------------------------------------
 from pathlib import Path  # noqa: E402
 
@@ -117,6 +105,42 @@ def test_max_cov_goal(tmp_path):
     r = plan(problem, pc, seed=0)
     assert r
     assert np.linalg.eigvalsh(np.diag([4.0, 4.0]) - r.path.P[-1]).min() >= -1e-9
+
+
+def test_goal_rules_are_checked_by_the_problem():
+    """The one check of the goal rules: Problem validation, a ProblemError naming the field."""
+    import dataclasses
+
+    from shapely.geometry import Polygon
+
+    from bbt.base.problem import Goal, ProblemError
+
+    problem, _ = load_problem(WALL)
+    g = problem.goal.state
+    L_SHAPE = Polygon([(75, 45), (85, 45), (85, 55), (79, 55), (79, 49), (75, 49)])
+    cases = [
+        (Goal(state=g, region=box(75, 45, 85, 55)), {}, "goal",
+         "region and probability go together"),
+        (Goal(state=g, probability=0.9), {}, "goal", "region and probability go together"),
+        (Goal(state=g, region=box(75, 45, 85, 55), probability=1.0), {}, "goal.probability",
+         "strictly between"),
+        (Goal(state=g, region=box(75, 45, 85, 55), probability=0.0), {}, "goal.probability",
+         "strictly between"),
+        (Goal(state=g, region=box(0, 0, 5, 5), probability=0.5), {}, "goal.region",
+         "does not contain the goal position"),
+        (Goal(state=g, region=L_SHAPE, probability=0.5), {"chance_method": "gaussian_bound"},
+         "goal.region", "must be convex"),
+        (Goal(state=g, max_cov=np.array([[1.0, 0.0], [0.0, -1.0]])), {}, "goal.max_cov",
+         "positive semidefinite"),
+        (Goal(state=g, max_cov=np.eye(3)), {}, "goal.max_cov", "expected a 2x2 matrix"),
+    ]
+    for goal, extra, field, message in cases:
+        with pytest.raises(ProblemError, match=message) as info:
+            dataclasses.replace(problem, goal=goal, **extra)
+        assert info.value.field == field, (field, message)
+    # the same non-convex region is fine with Monte Carlo
+    ok = dataclasses.replace(problem, goal=Goal(state=g, region=L_SHAPE, probability=0.5))
+    assert ok.make_goal_constraint().active
 
 
 @pytest.mark.parametrize("patch,field", [

@@ -30,7 +30,12 @@ __all__ = ["GoalConstraint"]
 
 @dataclass(frozen=True, eq=False)
 class GoalConstraint:
-    """Conditions a goal belief must meet (see module docstring)."""
+    """Conditions a goal belief must meet (see module docstring).
+
+    Built from a validated goal (:meth:`bbt.base.problem.Problem.make_goal_constraint`):
+    the rules on ``region``, ``probability`` and ``max_cov`` are checked once, by
+    :class:`bbt.base.problem.Problem`, not again here.
+    """
 
     region: object | None = None          # shapely Polygon
     probability: float | None = None
@@ -41,15 +46,6 @@ class GoalConstraint:
     position: tuple[int, int] = (0, 1)
 
     def __post_init__(self) -> None:
-        if (self.region is None) != (self.probability is None):
-            raise ValueError("goal.region and goal.probability go together")
-        if self.probability is not None and not 0.0 < self.probability < 1.0:
-            raise ValueError(f"goal.probability must lie strictly between 0 and 1, "
-                             f"got {self.probability}")
-        if self.region is not None and self.method == "gaussian_bound":
-            if not self.region.equals(self.region.convex_hull):
-                raise ValueError("goal.region must be convex with chance.method = "
-                                 "'gaussian_bound'")
         z = np.random.default_rng(self.seed + 7919).standard_normal((self.samples, 2))
         object.__setattr__(self, "_z", z)
         if self.region is not None:
