@@ -50,7 +50,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bbt.base.params import Param
-from bbt.plugins.models.dubins import DubinsModel, wrap_angle
+from bbt.engine.geometry import wrap_angle
+from bbt.plugins.models.dubins import DubinsModel
 from steering.base import Capability, ConnectFailure, Edge, SteeringError, weight_matrix
 from steering.gains import tv_lqr
 

@@ -14,12 +14,12 @@ an interrupted write never leaves a truncated plan behind.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bbt.apps.files import atomic_write
 from bbt.base.errors import PlanFileError
 from bbt.engine.result import PlanPath
 
@@ -29,19 +29,8 @@ SCHEMA = "bbt.plan/1"
 
 
 def write_json_atomic(path: str | Path, doc: dict) -> None:
-    """Write ``doc`` as JSON to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w") as fh:
-            json.dump(doc, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    """Write ``doc`` as JSON to ``path`` atomically (:func:`bbt.apps.files.atomic_write`)."""
+    atomic_write(path, json.dumps(doc))
 
 
 _ARRAYS = ("vertices", "states", "controls", "gains", "kalman_gains", "noise_std", "dts", "P",

@@ -23,26 +23,19 @@ import numpy as np
 import shapely
 from scipy.special import ndtr
 
+from bbt.engine.geometry import convex_halfplanes
+
 __all__ = ["GoalConstraint"]
-
-
-def _halfplanes(poly) -> tuple[np.ndarray, np.ndarray]:
-    """Outward unit normals ``a`` and offsets ``b`` of a convex polygon, ``{p: a p <= b}``."""
-    ring = shapely.geometry.polygon.orient(poly, sign=1.0).exterior.coords
-    pts = np.asarray(ring)[:-1]
-    nxt = np.roll(pts, -1, axis=0)
-    edge = nxt - pts
-    keep = np.linalg.norm(edge, axis=1) > 0
-    pts, edge = pts[keep], edge[keep]
-    a = np.stack([edge[:, 1], -edge[:, 0]], axis=1)   # outward for a counter-clockwise ring
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    b = np.einsum("ij,ij->i", a, pts)
-    return a, b
 
 
 @dataclass(frozen=True, eq=False)
 class GoalConstraint:
-    """Conditions a goal belief must meet (see module docstring)."""
+    """Conditions a goal belief must meet (see module docstring).
+
+    Built from a validated goal (:meth:`bbt.base.problem.Problem.make_goal_constraint`):
+    the rules on ``region``, ``probability`` and ``max_cov`` are checked once, by
+    :class:`bbt.base.problem.Problem`, not again here.
+    """
 
     region: object | None = None          # shapely Polygon
     probability: float | None = None
@@ -53,19 +46,10 @@ class GoalConstraint:
     position: tuple[int, int] = (0, 1)
 
     def __post_init__(self) -> None:
-        if (self.region is None) != (self.probability is None):
-            raise ValueError("goal.region and goal.probability go together")
-        if self.probability is not None and not 0.0 < self.probability < 1.0:
-            raise ValueError(f"goal.probability must lie strictly between 0 and 1, "
-                             f"got {self.probability}")
-        if self.region is not None and self.method == "gaussian_bound":
-            if not self.region.equals(self.region.convex_hull):
-                raise ValueError("goal.region must be convex with chance.method = "
-                                 "'gaussian_bound'")
         z = np.random.default_rng(self.seed + 7919).standard_normal((self.samples, 2))
         object.__setattr__(self, "_z", z)
         if self.region is not None:
-            object.__setattr__(self, "_hp", _halfplanes(self.region.convex_hull))
+            object.__setattr__(self, "_hp", convex_halfplanes(self.region))
             shapely.prepare(self.region)
 
     @property
