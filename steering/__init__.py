@@ -84,14 +84,11 @@ def get_backend(name: str, **options: Any) -> Any:
     the backend itself rejects.
     """
     from bbt.base.errors import BBTError
-    from bbt.base.params import declared, validate
 
+    context = {k: options.pop(k) for k in CONTEXT if k in options}
     try:
-        cls = STEERING.get(name)
-        context = {k: options.pop(k) for k in CONTEXT if k in options}
-        checked = validate(declared(cls), options, where="steering", fill_defaults=False)
+        return STEERING.create(name, context=context, **options)
+    except SteeringError:
+        raise
     except BBTError as exc:
-        if isinstance(exc, SteeringError):
-            raise
         raise SteeringError(str(exc)) from None
-    return cls(**context, **checked)

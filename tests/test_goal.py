@@ -139,12 +139,13 @@ def test_goal_rules_are_checked_by_the_problem():
     # a non-convex region is refused by the analytic bound (a rule of the evaluator, so
     # the Method checks it), and is fine with Monte Carlo
     from bbt.base.method import Method
+    from bbt.engine.goal import goal_constraint
 
     ok = dataclasses.replace(problem, goal=Goal(state=g, region=L_SHAPE, probability=0.5))
     with pytest.raises(ProblemError, match="must be convex") as info:
-        Method(chance="gaussian_bound").make_goal_constraint(ok)
+        goal_constraint(ok, Method(chance="gaussian_bound"))
     assert info.value.field == "goal.region"
-    assert Method().make_goal_constraint(ok).active
+    assert goal_constraint(ok, Method()).active
 
 
 @pytest.mark.parametrize("patch,field", [

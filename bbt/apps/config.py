@@ -21,11 +21,12 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from bbt.base.errors import BBTError, ConfigError, ModelError, ProblemError
+from bbt.base.errors import BBTError, ConfigError, ModelError, ProblemError, SteeringError
 from bbt.base.method import Method
 from bbt.base.params import validate
 from bbt.base.problem import Goal, Problem
 from bbt.base.registry import CHANCE, MODELS, PLANNERS, STEERING
+from bbt.engine.goal import goal_constraint
 
 __all__ = ["ConfigError", "load_problem", "problem_from_dict", "parse_toml", "apply_overrides"]
 
@@ -314,13 +315,11 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
         method.make_chance(problem)
     except BBTError as exc:
         raise ProblemError("chance", str(exc)) from None
-    method.make_goal_constraint(problem)
+    goal_constraint(problem, method)
     # Build the steering backend once to validate its options against the model now.
-    import steering
-
     try:
         method.make_steering(problem)
-    except steering.SteeringError as exc:
+    except SteeringError as exc:
         raise ProblemError("steering", str(exc)) from None
     return problem, method
 

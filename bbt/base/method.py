@@ -113,36 +113,23 @@ class Method:
         return Q, R
 
     def make_steering(self, problem):
-        """The steering backend for ``problem``'s model, with this method's parameters."""
-        import steering
+        """The steering backend for ``problem``'s model, with this method's parameters
+        (:class:`SteeringError` for anything the backend refuses)."""
+        from bbt.base.errors import BBTError, SteeringError
 
         Q, R = self.weights(problem)
-        return steering.get_backend(self.steering, model=problem.model, Q=Q, R=R,
-                                    **self.steering_params)
+        try:
+            return STEERING.create(self.steering, context={"model": problem.model, "Q": Q,
+                                                           "R": R}, **self.steering_params)
+        except SteeringError:
+            raise
+        except BBTError as exc:
+            raise SteeringError(str(exc)) from None
 
     def make_chance(self, problem):
         """The chance-constraint evaluator for ``problem``'s environment and ``delta``."""
         return CHANCE.get(self.chance)(problem.environment, problem.delta,
                                        **self.chance_params)
-
-    def make_goal_constraint(self, problem):
-        """The :class:`bbt.engine.goal.GoalConstraint` of ``problem`` (inactive if none)."""
-        from bbt.base.errors import ProblemError
-        from bbt.engine.goal import GoalConstraint
-
-        goal = problem.goal
-        analytic = self.chance == "gaussian_bound"
-        if analytic and goal.region is not None and not goal.region.equals(
-                goal.region.convex_hull):
-            raise ProblemError("goal.region", "must be convex with chance.method = "
-                               "'gaussian_bound'")
-        mc = CHANCE.validate("monte_carlo", {k: v for k, v in self.chance_params.items()
-                                             if k in CHANCE.params("monte_carlo")})
-        return GoalConstraint(region=goal.region, probability=goal.probability,
-                              max_cov=goal.max_cov,
-                              method="gaussian_bound" if analytic else "monte_carlo",
-                              samples=mc["samples"], seed=mc["seed"],
-                              position=tuple(problem.model.position))
 
     def make_planner(self, problem, *, seed: int = 0, progress=None, **params):
         """The planner, set up for ``problem`` (``params`` override ``planner_params``)."""

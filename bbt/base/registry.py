@@ -196,11 +196,13 @@ class Registry:
         return validate(self.params(name), values, where=where or self.table,
                         fill_defaults=fill_defaults)
 
-    def create(self, name: str, *args, **options):
-        """Instantiate ``name`` with ``options`` checked against its declared parameters."""
+    def create(self, name: str, *args, context: Mapping[str, Any] | None = None, **options):
+        """Instantiate ``name``: ``options`` are checked against its declared parameters,
+        ``args`` and ``context`` (what the engine supplies, e.g. the model) are passed as
+        they are."""
         cls = self.get(name)
         checked = validate(declared(cls), options, where=self.table, fill_defaults=False)
-        return cls(*args, **checked)
+        return cls(*args, **dict(context or {}), **checked)
 
     def describe(self) -> list[dict]:
         """One row per (plugin, parameter), for the docs table and ``bbt plugins``."""

@@ -25,14 +25,41 @@ from scipy.special import ndtr
 
 from bbt.engine.geometry import convex_halfplanes
 
-__all__ = ["GoalConstraint"]
+__all__ = ["GoalConstraint", "goal_constraint"]
+
+
+def goal_constraint(problem, method) -> GoalConstraint:
+    """The :class:`GoalConstraint` of ``problem`` evaluated as ``method``'s chance
+    evaluator does (inactive if the goal has no conditions).
+
+    The analytic bound needs a convex region (a rule of the evaluator, so it is checked
+    here, where the evaluator is known; the goal's own rules are checked by the Problem).
+    Other evaluators than ``gaussian_bound`` are matched by a Monte Carlo estimate with
+    the method's ``samples`` and ``seed`` where it sets them.
+    """
+    from bbt.base.errors import ProblemError
+    from bbt.base.registry import CHANCE
+
+    goal = problem.goal
+    analytic = method.chance == "gaussian_bound"
+    if analytic and goal.region is not None and not goal.region.equals(
+            goal.region.convex_hull):
+        raise ProblemError("goal.region", "must be convex with chance.method = "
+                           "'gaussian_bound'")
+    mc = CHANCE.validate("monte_carlo", {k: v for k, v in method.chance_params.items()
+                                         if k in CHANCE.params("monte_carlo")})
+    return GoalConstraint(region=goal.region, probability=goal.probability,
+                          max_cov=goal.max_cov,
+                          method="gaussian_bound" if analytic else "monte_carlo",
+                          samples=mc["samples"], seed=mc["seed"],
+                          position=tuple(problem.model.position))
 
 
 @dataclass(frozen=True, eq=False)
 class GoalConstraint:
     """Conditions a goal belief must meet (see module docstring).
 
-    Built from a validated goal (:meth:`bbt.base.problem.Problem.make_goal_constraint`):
+    Built from a validated goal (:func:`goal_constraint`):
     the rules on ``region``, ``probability`` and ``max_cov`` are checked once, by
     :class:`bbt.base.problem.Problem`, not again here.
     """

@@ -25,6 +25,7 @@ from bbt.base.termination import (
 )
 from bbt.engine import kernels as _kernels
 from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
+from bbt.engine.goal import goal_constraint
 from bbt.engine.graph import Graph, Sampler
 from bbt.engine.propagation import REASONS, Propagator
 
@@ -138,7 +139,7 @@ class BeliefPlanner:
             raise ParameterError(f"planner.metric_weights: expected {self.model.n} weights "
                                  f"(one per state), got {len(s.metric_weights)}")
         self.chance = self.method.make_chance(problem)
-        self.goal_constraint = self.method.make_goal_constraint(problem)
+        self.goal_constraint = goal_constraint(problem, self.method)
         _, self.R = self.method.weights(problem)
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
                                self.model.position, seed=self.seed)

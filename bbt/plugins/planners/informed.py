@@ -130,9 +130,8 @@ from bbt.engine.belief import BeliefNode
 from bbt.engine.graph import Graph, Sampler
 from bbt.engine.search import BeliefPlanner
 from bbt.plugins.planners.bbt import BATCH_PARAMS
-from steering.linear import ClosedFormCostBound
 
-__all__ = ["InformedBBT", "CostToGo", "dijkstra_cost_to_go", "ClosedFormCostBound",
+__all__ = ["InformedBBT", "CostToGo", "dijkstra_cost_to_go",
            "InformedSampler", "make_cost_bound", "supports_informed_sampling",
            "DEFAULT_CONTOUR"]
 
@@ -263,7 +262,7 @@ class InformedSampler:
         self.best_cost = best_cost
         self.stats = stats
         self.max_tries = int(max_tries)
-        self.bound: ClosedFormCostBound | None = None
+        self.bound = None
 
     @property
     def dim(self) -> int:
