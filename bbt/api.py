@@ -27,13 +27,14 @@ def termination_from_config(pc, *, stop=None, time_limit=None, max_samples=None)
 def plan(problem, planner_config=None, *, planner: str | None = None, seed: int = 0,
          stop: str | None = None, time_limit: float | None = None,
          max_samples: int | None = None, settings: PlannerSettings | None = None,
-         progress=None):
+         progress=None, planner_params: dict | None = None):
     """Plan ``problem`` and return a :class:`bbt.engine.result.PlanResult`.
 
     ``planner_config`` is the file's ``[planner]`` table (a :class:`PlannerConfig`); the
     keyword arguments override it.  ``progress``, if given, is called with a dict of
     counters (elapsed_s, samples, vertices, belief_nodes, propagations, best_cost) after
-    every batch (BBT) or sample (RRBT).
+    every batch (BBT) or sample (RRBT).  ``planner_params`` are passed to the planner
+    class's constructor as keyword arguments (e.g. the informed planner's ``contour``).
     """
     from bbt.apps.config import PlannerConfig
 
@@ -41,5 +42,5 @@ def plan(problem, planner_config=None, *, planner: str | None = None, seed: int 
     cls = get_planner(planner or pc.name)
     term = termination_from_config(pc, stop=stop, time_limit=time_limit, max_samples=max_samples)
     pl = cls(problem, seed=seed, termination=term, settings=settings or settings_from_config(pc),
-             progress=progress)
+             progress=progress, **(planner_params or {}))
     return pl.solve()

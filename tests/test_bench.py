@@ -106,7 +106,7 @@ def test_planners_every_planner_and_keys(planners):
                 "solved"] == 1
         for key in ("time_shares_first", "time_shares_first_pooled", "time_shares_run"):
             shares = s[key]
-            assert set(shares) == {*bench.SHARES, "append_belief"}
+            assert set(shares) == {*bench.SHARES, "append_belief", "sampling"}
             assert all(_positive(shares[c]) for c in bench.SHARES if c != "nearest")
             assert 0 <= shares["nearest"] < 1
             assert 0 <= shares["append_belief"] <= shares["bookkeeping"]
@@ -114,12 +114,14 @@ def test_planners_every_planner_and_keys(planners):
         assert math.isclose(sum(run["shares_first"][c] for c in bench.SHARES), 1.0)
         assert math.isclose(sum(run["seconds_run"][c] for c in bench.SHARES),
                             run["seconds_run"]["total"])
-        assert run["wrapped_calls"]["steering"] > 0 and run["wrapped_calls"]["chance"] > 0
+        assert run["timed_calls"]["steering"] > 0 and run["timed_calls"]["chance"] > 0
+        assert run["counters"]["propagations"] == run["propagations"]
 
 
-def test_planners_restores_the_wrapped_functions(planners):
-    for cls, name, _ in bench._timed_targets():
-        assert not hasattr(cls.__dict__[name], "__wrapped__"), (cls.__name__, name)
+def test_planners_leave_the_instrumentation_off(planners):
+    from bbt.engine import instrument
+
+    assert instrument.active() is None
 
 
 def test_planners_skips_casadi_and_unloadable(tmp_path):
@@ -133,15 +135,20 @@ def test_planners_skips_casadi_and_unloadable(tmp_path):
 
 
 def test_time_shares_exclusive_nesting():
-    """A wrapped call inside another is charged to the inner category only."""
-    ts = bench.TimeShares()
-    outer = ts._wrap("propagation", lambda f: f())
-    inner = ts._wrap("chance", lambda: sum(range(20000)))
-    outer(inner)
-    assert ts.calls["propagation"] == 1 and ts.calls["chance"] == 1
-    snap = ts.snapshot(total=ts.seconds["propagation"] + ts.seconds["chance"])
+    """A timed call inside another is charged to the inner category only."""
+    from bbt.engine import instrument
+
+    outer = instrument.timed("propagation")(lambda f: f())
+    inner = instrument.timed("chance")(lambda: sum(range(20000)))
+    outer(inner)                                   # off: nothing recorded, no error
+    prof = instrument.Profile()
+    with instrument.profiling(prof):
+        outer(inner)
+    assert instrument.active() is None
+    assert prof.calls["propagation"] == 1 and prof.calls["chance"] == 1
+    snap = prof.snapshot(total=prof.seconds["propagation"] + prof.seconds["chance"])
     assert snap["chance"] > 0 and snap["propagation"] >= 0
-    assert snap["bookkeeping"] == pytest.approx(0.0, abs=1e-12)
+    assert snap["other"] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_bench_bad_budgets():

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import bbt.apps.harness.compare as cmpmod
+import bbt.apps.harness.run as runmod
 from bbt.apps.cli import main
 from bbt.apps.harness.compare import CSV_COLUMNS, compare, cost_curves, run_filename
 
@@ -37,7 +37,8 @@ def seq(tmp_path_factory):
 
 
 def _fake_run_one(calls):
-    def fake(config_path, overrides, planner, seed, time_limit, max_samples, stop):
+    def fake(request, spec, seed, on_plan=None):
+        planner = spec.key
         calls.append((planner, seed))
         solved = seed % 2 == 0
         return {"planner": planner, "seed": seed,
@@ -108,28 +109,28 @@ def test_summary(seq):
     for p in ("bbt", "rrbt"):
         s = summ["per_planner"][p]
         assert (s["runs"], s["solved"], s["success_rate"]) == (2, 1, 0.5)
+        # one of two runs unsolved: it counts as +inf, so the median is +inf (null in
+        # JSON), the minimum is the solved run's value
         t = recs[(p, 3)]["first_solution_time_s"]
-        assert s["first_solution_time_s"]["median"] == t
-        assert s["first_solution_time_s"]["iqr"] == 0.0
-        assert s["first_solution_propagations"]["median"] == \
+        assert s["first_solution_time_s"]["median"] is None
+        assert s["first_solution_time_s"]["min"] == t
+        assert s["first_solution_propagations"]["min"] == \
             recs[(p, 3)]["first_solution_propagations"]
-        assert s["best_cost"]["median"] == recs[(p, 3)]["best_cost"]
+        assert s["best_cost"]["min"] == recs[(p, 3)]["best_cost"]
+        assert s["best_cost"]["median"] is None
     ratios = summ["ratios_rrbt_over_bbt"]
-    pp = summ["per_planner"]
-    assert ratios["first_solution_propagations"] == pytest.approx(
-        pp["rrbt"]["first_solution_propagations"]["median"]
-        / pp["bbt"]["first_solution_propagations"]["median"])
+    assert ratios["first_solution_propagations"] is None
     lines = seq.table.splitlines()
     assert lines[0].split()[0] == "planner"
     assert lines[1].split()[:2] == ["bbt", "1/2"]
     assert lines[2].split()[:2] == ["rrbt", "1/2"]
-    assert lines[3].startswith("rrbt/bbt")
+    assert len(lines) == 3                 # medians +inf: no rrbt/bbt ratio row
 
 
-def test_cost_curves_missing_until_solved():
+def test_cost_curves_infinite_until_solved():
     recs = [{"trace": [[1.0, 10.0], [2.0, 8.0]]}, {"trace": []}]
     cur = cost_curves(recs, np.array([0.0, 1.0, 1.5, 2.0, 3.0]))
-    assert np.isnan(cur[0, 0]) and np.isnan(cur[1]).all()
+    assert np.isposinf(cur[0, 0]) and np.isposinf(cur[1]).all()
     assert cur[0, 1:].tolist() == [10.0, 10.0, 8.0, 8.0]
 
 
@@ -141,13 +142,13 @@ def test_resume_runs_only_missing(seq, tmp_path, monkeypatch):
     (runs / run_filename("rrbt", 0)).unlink()
     mtimes = {f.name: f.stat().st_mtime_ns for f in runs.iterdir()}
     calls = []
-    real = cmpmod.run_one
+    real = runmod.run_one
 
     def counting(*args):
-        calls.append((args[2], args[3]))
+        calls.append((args[1].key, args[2]))
         return real(*args)
 
-    monkeypatch.setattr(cmpmod, "run_one", counting)
+    monkeypatch.setattr(runmod, "run_one", counting)
     res = compare(ENV1, out=out, **SWEEP)
     assert calls == [("rrbt", 0)]
     assert res.ran == [("rrbt", 0)] and len(res.loaded) == 3
@@ -157,7 +158,7 @@ def test_resume_runs_only_missing(seq, tmp_path, monkeypatch):
 
     # --force reruns everything (a fake run_one keeps this fast).
     calls.clear()
-    monkeypatch.setattr(cmpmod, "run_one", _fake_run_one(calls))
+    monkeypatch.setattr(runmod, "run_one", _fake_run_one(calls))
     res = compare(ENV1, out=out, force=True, **SWEEP)
     assert sorted(calls) == [("bbt", 0), ("bbt", 3), ("rrbt", 0), ("rrbt", 3)]
     assert not res.loaded
@@ -166,7 +167,7 @@ def test_resume_runs_only_missing(seq, tmp_path, monkeypatch):
 
 def test_resume_reruns_on_changed_settings(tmp_path, monkeypatch):
     calls = []
-    monkeypatch.setattr(cmpmod, "run_one", _fake_run_one(calls))
+    monkeypatch.setattr(runmod, "run_one", _fake_run_one(calls))
     out = tmp_path / "cmp"
     compare(ENV1, ["bbt"], 2, stop="exhaust", max_samples=5, out=out)
     assert calls == [("bbt", 0), ("bbt", 1)]
@@ -201,7 +202,7 @@ def test_interrupted_sweep_keeps_finished_runs(tmp_path, monkeypatch, capsys):
             raise KeyboardInterrupt
         return fake(*args)
 
-    monkeypatch.setattr(cmpmod, "run_one", interrupting)
+    monkeypatch.setattr(runmod, "run_one", interrupting)
     out = tmp_path / "cmp"
     rc = main(["compare", str(ENV1), "--seeds", "3", "--stop", "exhaust", "--samples", "5",
                "--out", str(out), "--no-progress"])
@@ -215,7 +216,7 @@ def test_interrupted_sweep_keeps_finished_runs(tmp_path, monkeypatch, capsys):
     assert (out / "runs.csv").read_text().count("\n") == 3
     # Resuming runs only what is missing.
     calls.clear()
-    monkeypatch.setattr(cmpmod, "run_one", fake)
+    monkeypatch.setattr(runmod, "run_one", fake)
     assert main(["compare", str(ENV1), "--seeds", "3", "--stop", "exhaust", "--samples", "5",
                  "--out", str(out), "--progress"]) == 0
     assert sorted(calls) == [("bbt", 1), ("bbt", 2), ("rrbt", 1), ("rrbt", 2)]
@@ -227,11 +228,11 @@ def test_failed_run_does_not_stop_the_sweep(tmp_path, monkeypatch):
     fake = _fake_run_one(calls)
 
     def failing(*args):
-        if args[2] == "rrbt" and args[3] == 1:
+        if args[1].key == "rrbt" and args[2] == 1:
             raise RuntimeError("boom")
         return fake(*args)
 
-    monkeypatch.setattr(cmpmod, "run_one", failing)
+    monkeypatch.setattr(runmod, "run_one", failing)
     res = compare(ENV1, "bbt,rrbt", 2, stop="exhaust", max_samples=5, out=tmp_path)
     assert res.failed == {("rrbt", 1): "RuntimeError: boom"}
     assert len(res.records) == 3 and not res.complete

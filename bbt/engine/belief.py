@@ -22,6 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 
 __all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "dominates",
@@ -201,6 +202,7 @@ class BeliefTree:
                                      [cost], [parent], [edge], [max_prob])
         return nodes[0]
 
+    @_instr.timed("append_belief")
     def append_batch(self, vertices, Ps, Pts, costs, parents, edges, max_probs=None):
         """AppendBelief for a sequence of candidates, exactly as if appended one by one.
 

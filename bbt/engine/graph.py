@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.engine import instrument as _instr
 from bbt.engine.nearest import NearestNeighbors
 from bbt.engine.propagation import EdgeData
 
@@ -111,6 +112,7 @@ class Graph:
         """Connect + ObstacleFree; returns (Edge, EdgeData) or None (failure counted)."""
         return self.steer_many([(xa, xb)])[0]
 
+    @_instr.timed("steering")
     def steer_many(self, pairs):
         """:meth:`steer` for several (x_a, x_b) pairs: Connect runs pair by pair (or through
         the backend's ``connect_many`` when it has one), the environment queries
@@ -223,11 +225,16 @@ class Graph:
     def batch(self, m: int, on_queue: Callable[[int], None], budget: int | None = None) -> int:
         """Draw ``m`` samples (fewer if the sample budget runs out); returns samples drawn."""
         drawn = 0
+        _instr.event("batch_start", self, m=m)
         for _ in range(m):
             if budget is not None and self.samples >= budget:
                 break
-            x = self.sampler()
+            if _instr.stop_requested():     # a benchmark ended the run (off: False)
+                break
+            with _instr.timer("sampling"):
+                x = self.sampler()
             self.samples += 1
             drawn += 1
             self.extend(x, on_queue)
+        _instr.event("batch_end", self, drawn=drawn)
         return drawn

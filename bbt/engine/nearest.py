@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bbt.engine import instrument as _instr
+
 __all__ = ["NearestNeighbors"]
 
 
@@ -46,6 +48,7 @@ class NearestNeighbors:
         return np.concatenate([self.w[self._lin] * x[self._lin],
                                self.w[a] * np.cos(x[a]), self.w[a] * np.sin(x[a])])
 
+    @_instr.timed("nearest")
     def add(self, x: np.ndarray) -> int:
         if self._n == len(self._pts):
             self._pts = np.concatenate([self._pts, np.empty_like(self._pts)])
@@ -57,6 +60,7 @@ class NearestNeighbors:
             self._tree_n = self._n
         return self._n - 1
 
+    @_instr.timed("nearest")
     def nearest(self, x: np.ndarray) -> tuple[int, float]:
         """Index and distance of the nearest vertex (ties: lowest index)."""
         if self._n == 0:
@@ -80,6 +84,7 @@ class NearestNeighbors:
                 best_i, best_d = self._tree_n + j, float(dd[j])
         return best_i, best_d
 
+    @_instr.timed("nearest")
     def within(self, x: np.ndarray, radius: float) -> np.ndarray:
         """Indices of vertices within ``radius`` (inclusive), sorted by distance then index."""
         q = self._embed(x)

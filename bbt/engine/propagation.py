@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 
 __all__ = ["EdgeData", "BatchResult", "PathBeliefs", "propagate_batch", "propagate_reference"]
@@ -126,6 +127,7 @@ class Propagator:
         except (TypeError, ValueError):
             self._decide = False
 
+    @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
         """Collision probabilities for the accept/reject decision (may be upper bounds where
         the evaluator can prove the estimate is below delta; see MonteCarloChance)."""
@@ -134,8 +136,13 @@ class Propagator:
         return self.chance.probabilities(means, covs, clearance)
 
     # ------------------------------------------------------------------------------------
+    @_instr.timed("propagation")
     def batch(self, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]) -> BatchResult:
-        return propagate_batch(self, P0, Pt0, edges)
+        _instr.event("propagate", self, P0=P0, Pt0=Pt0, edges=edges)
+        res = propagate_batch(self, P0, Pt0, edges)
+        _instr.count("propagations", len(edges))
+        _instr.count("propagated_steps", res.steps)
+        return res
 
     def reference(self, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData) -> PathBeliefs:
         return propagate_reference(self, P0, Pt0, edge)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
 from bbt.engine.graph import Graph, Sampler
@@ -163,6 +164,8 @@ class BeliefPlanner:
         return time.perf_counter() - self._t0
 
     def out_of_time(self) -> bool:
+        if _instr.stop_requested(self):     # a benchmark's stop rule (off: always False)
+            return True
         return self.term.time_limit is not None and self.elapsed() >= self.term.time_limit
 
     def samples_left(self) -> bool:
@@ -246,9 +249,11 @@ class BeliefPlanner:
             self.first_solution_propagations = sol.propagations
         self.best = sol
         self.trace.append((sol.time_s, sol.cost))
+        _instr.event("solution", self)
 
     def report(self) -> None:
         """Hand a progress snapshot to the ``progress`` callback (after each batch/sample)."""
+        _instr.event("report", self)
         if self.progress is not None:
             self.progress({
                 "elapsed_s": self.elapsed(), "samples": self.graph.samples,
@@ -272,12 +277,14 @@ class BeliefPlanner:
             return PlanResult.from_planner(self, note="the start belief violates the chance "
                                            f"constraint (P = {self.start_prob:.3g})")
         restore = self._catch_sigint()
+        _instr.event("start", self)
         try:
             self._run()
         except KeyboardInterrupt:
             self.interrupted = True
         finally:
             restore()
+            _instr.event("run_end", self)
         return PlanResult.from_planner(self)
 
     def _catch_sigint(self):

@@ -8,25 +8,29 @@ Measured in one run so that variants compare as ratios on a shared, noisy machin
 * :func:`bench_planners` -- every planner on every experiment: time and propagations to
   the first solution, best cost at fixed time budgets, and the share of the time spent in
   steering, propagation, chance constraints, nearest-neighbour search and bookkeeping
-  (measured by :class:`TimeShares`, perf_counter wrappers installed for the benchmark).
+  (from the engine's own instrumentation, :mod:`bbt.engine.instrument`, recorded by the
+  harness, :mod:`bbt.apps.harness.benchmark`).
 * :func:`bench_scaling` -- time per BBT batch as the graph grows, and the nearest-neighbour
   query time of the KD-tree structure versus brute force at the same sizes.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections.abc import Callable, Sequence
-from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from bbt.apps.harness import stats as _stats
+from bbt.apps.harness.benchmark import Benchmark, PlannerSpec, Request
+from bbt.apps.harness.records import json_safe
+from bbt.apps.harness.run import plan_one
+
 __all__ = ["bench_propagation", "bench_chance", "bench_planners", "bench_scaling",
-           "TimeShares", "SHARES", "default_configs", "format_chance", "format_planners",
+           "SHARES", "default_configs", "format_chance", "format_planners",
            "format_scaling", "plot_scaling"]
 
 EXAMPLES = resources.files("bbt") / "examples"
@@ -126,12 +130,12 @@ def _load(config):
 
 
 def _quartiles(values) -> dict | None:
-    """Median and inter-quartile range of the non-None values (None when there are none)."""
-    v = [float(x) for x in values if x is not None]
-    if not v:
+    """Median and inter-quartile range, unsolved (None) as +inf (:mod:`.stats`); None when
+    there are no values."""
+    q = _stats.quartiles(values)
+    if not q["n"]:
         return None
-    q1, med, q3 = np.percentile(v, [25, 50, 75])
-    return {"median": float(med), "q1": float(q1), "q3": float(q3), "n": len(v)}
+    return {"median": q["median"], "q1": q["q1"], "q3": q["q3"], "n": q["finite"]}
 
 
 def _median(values) -> float | None:
@@ -156,23 +160,20 @@ class _RecordingChance:
         return np.zeros(len(self.means))
 
 
-def _captured_pairs(problem, pc, seed: int, max_samples: int | None):
-    """(P0, Pt0, edges) of every (node, edge) pair a BBT run to its first solution propagated."""
-    from bbt.api import settings_from_config
-    from bbt.plugins.planners import BBT, Termination
+def _captured_pairs(config, seed: int, max_samples: int | None):
+    """(P0, Pt0, edges) of every (node, edge) pair a BBT run to its first solution propagated
+    (from the engine's ``propagate`` event)."""
+    from bbt.engine.instrument import Profile
 
-    term = Termination(stop="first",
-                       max_samples=pc.max_samples if max_samples is None else max_samples)
-    pl = BBT(problem, seed=seed, termination=term, settings=settings_from_config(pc))
     calls = []
-    batch = pl.prop.batch
 
-    def capture(P0, Pt0, edges):
-        calls.append((np.array(P0, dtype=float), np.array(Pt0, dtype=float), list(edges)))
-        return batch(P0, Pt0, edges)
+    def on_event(name, source, data):
+        if name == "propagate":
+            calls.append((np.array(data["P0"], dtype=float), np.array(data["Pt0"], dtype=float),
+                          list(data["edges"])))
 
-    pl.prop.batch = capture
-    result = pl.solve()
+    result, _ = plan_one(Request(config, stop="first", max_samples=max_samples, seeds=[seed]),
+                         PlannerSpec("bbt"), seed, profile=Profile(on_event=on_event))
     if result.interrupted:
         raise KeyboardInterrupt
     if not calls:
@@ -213,7 +214,7 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
         raise ValueError("pairs and repeats must be at least 1")
     config = ENV1 if config is None else config
     problem, pc = _load(config)
-    P0, Pt0, edges, _ = _captured_pairs(problem, pc, seed, run_samples)
+    P0, Pt0, edges, _ = _captured_pairs(config, seed, run_samples)
     rng = np.random.default_rng(seed)
     take = np.sort(rng.choice(len(edges), size=min(pairs, len(edges)), replace=False))
     rec = _RecordingChance()
@@ -332,100 +333,28 @@ def format_chance(r: dict) -> str:
 # time shares of a planning run
 
 SHARES = ("steering", "propagation", "chance", "nearest", "bookkeeping")
-_TIMED = ("steering", "propagation", "chance", "nearest", "append_belief")
+#: Parts of bookkeeping that the engine times separately (reported beside the shares).
+_PARTS = ("append_belief", "sampling")
 
 
-def _timed_targets():
-    """(class, attribute, category) of every wrapped function."""
-    from bbt.engine.belief import BeliefTree
-    from bbt.engine.graph import Graph
-    from bbt.engine.nearest import NearestNeighbors
-    from bbt.engine.propagation import Propagator
-    from bbt.plugins.chance import GaussianBoundChance, MonteCarloChance
-
-    return [
-        (Graph, "steer", "steering"),                       # Connect + ObstacleFree + EdgeData
-        (Graph, "steer_many", "steering"),                  # the same for a sample's pairs
-        (Propagator, "batch", "propagation"),               # propagate_batch minus chance
-        (MonteCarloChance, "probabilities", "chance"),
-        (GaussianBoundChance, "probabilities", "chance"),
-        (NearestNeighbors, "add", "nearest"),
-        (NearestNeighbors, "nearest", "nearest"),
-        (NearestNeighbors, "within", "nearest"),
-        (BeliefTree, "append", "append_belief"),            # part of bookkeeping
-        (BeliefTree, "append_batch", "append_belief"),      # the planner's batched form
-    ]
-
-
-class TimeShares:
-    """Exclusive wall time per category, from ``time.perf_counter`` wrappers.
-
-    :meth:`installed` replaces ``Graph.steer/steer_many`` (steering: Connect, ObstacleFree
-    and the edge data), ``Propagator.batch`` (the covariance recursion of
-    ``propagate_batch``), the chance evaluators' ``probabilities`` (chance),
-    ``NearestNeighbors.add/nearest/within`` (nearest) and ``BeliefTree.append/append_batch``
-    (AppendBelief with dominance, reported as a part of bookkeeping) by timing wrappers,
-    and restores the originals on exit.  A nested call is charged to the innermost wrapped
-    function only, so the chance call inside a propagation
-    counts as chance and not as propagation.  Bookkeeping is the rest of the run's time
-    (queues, sampling, AppendBelief, the planners' loops).
-    """
-
-    def __init__(self) -> None:
-        self.seconds = dict.fromkeys(_TIMED, 0.0)
-        self.calls = dict.fromkeys(_TIMED, 0)
-        self._stack: list[list[float]] = []
-
-    def _wrap(self, category: str, fn):
-        seconds, calls, stack, clock = self.seconds, self.calls, self._stack, time.perf_counter
-
-        @functools.wraps(fn)
-        def timed(*args, **kwargs):
-            frame = [0.0]
-            stack.append(frame)
-            t0 = clock()
-            try:
-                return fn(*args, **kwargs)
-            finally:
-                dt = clock() - t0
-                stack.pop()
-                seconds[category] += dt - frame[0]
-                calls[category] += 1
-                if stack:
-                    stack[-1][0] += dt
-
-        return timed
-
-    @contextmanager
-    def installed(self):
-        """Install the wrappers for the duration of the ``with`` block."""
-        saved = []
-        try:
-            for cls, name, category in _timed_targets():
-                orig = cls.__dict__[name]
-                saved.append((cls, name, orig))
-                setattr(cls, name, self._wrap(category, orig))
-            yield self
-        finally:
-            for cls, name, orig in reversed(saved):
-                setattr(cls, name, orig)
-
-    def snapshot(self, total: float) -> dict:
-        """Seconds per category of a run that has lasted ``total`` seconds so far
-        (``bookkeeping`` is the rest; ``append_belief`` is a part of it), and the number of
-        wrapped calls so far (``wrapped_calls``, to bound the instrumentation's cost)."""
-        s = {c: self.seconds[c] for c in SHARES[:-1]}
-        s["bookkeeping"] = max(float(total) - sum(s.values()), 0.0)
-        s["append_belief"] = self.seconds["append_belief"]
-        s["total"] = float(total)
-        s["wrapped_calls"] = sum(self.calls.values())
-        return s
+def _seconds(snap: dict | None) -> dict | None:
+    """Seconds per share of an engine profile snapshot (:meth:`Profile.snapshot`):
+    ``bookkeeping`` is everything but steering, propagation, chance and nearest (of which
+    ``append_belief`` and ``sampling`` are timed parts)."""
+    if snap is None:
+        return None
+    s = {c: float(snap.get(c, 0.0)) for c in SHARES[:-1]}
+    s["bookkeeping"] = max(float(snap["total"]) - sum(s.values()), 0.0)
+    for c in _PARTS:
+        s[c] = float(snap.get(c, 0.0))
+    s["total"] = float(snap["total"])
+    return s
 
 
 def _shares(seconds: dict | None) -> dict | None:
     if seconds is None or not seconds["total"] > 0:
         return None
-    return {c: seconds[c] / seconds["total"] for c in (*SHARES, "append_belief")}
+    return {c: seconds[c] / seconds["total"] for c in (*SHARES, *_PARTS)}
 
 
 def _cost_at(trace, budget: float) -> float | None:
@@ -433,76 +362,28 @@ def _cost_at(trace, budget: float) -> float | None:
     return float(min(costs)) if costs else None
 
 
-def _profiled_run(config, planner: str, seed: int, *, budgets: Sequence[float],
-                  max_time: float, max_samples: int | None) -> dict:
-    """One planning run with the time-share wrappers installed.
+def _bench_run(rec: dict, budgets: Sequence[float]) -> dict:
+    """The per-run entry of :func:`bench_planners`: the harness record plus its time shares.
 
-    The run lasts until the largest budget has passed *and* a solution was found (so that the
-    time to the first solution is never censored by the budgets), or until the sample budget
-    and the queues are exhausted, or at the latest ``max_time`` seconds.  Up to the first
-    solution the run is the one ``stop="first"`` would make; best cost at a budget ``b`` is
-    the best solution found by ``b``, as ``stop="time"`` with ``time_limit=b`` reports it.
+    The run (``Request(profile=True, horizon=max(budgets))``) lasts until the largest budget
+    has passed *and* a solution was found (so that the time to the first solution is never
+    censored by the budgets), or until the sample budget and the queues are exhausted, or at
+    the latest ``max_time`` seconds.  Up to the first solution the run is the one
+    ``stop="first"`` would make; best cost at a budget ``b`` is the best solution found by
+    ``b``, as ``stop="time"`` with ``time_limit=b`` reports it.
     """
-    from bbt.api import settings_from_config
-    from bbt.plugins.planners import PLANNERS, Termination
-
-    problem, pc = _load(config)
-    horizon = max(budgets)
-    samples = pc.max_samples if max_samples is None else max_samples
-    term = Termination(stop="time", time_limit=max(max_time, horizon), max_samples=samples)
-    pl = PLANNERS[planner](problem, seed=seed, termination=term,
-                           settings=settings_from_config(pc))
-    timers = TimeShares()
-    marks: dict = {}
-
-    def out_of_time() -> bool:
-        # like stop="time" with time_limit=horizon (checked by expand() after every chunk),
-        # except that a run without a solution goes on until max_time
-        t = pl.elapsed()
-        return t >= term.time_limit or (pl.best is not None and t >= horizon)
-
-    def should_stop() -> bool:
-        return pl.interrupted or out_of_time()
-
-    consider = pl._consider_solution
-
-    def consider_solution(node) -> None:
-        first = pl.best is None
-        consider(node)
-        if first and pl.best is not None:
-            marks["first"] = timers.snapshot(pl.elapsed())
-
-    run = pl._run
-
-    def run_marked() -> None:
-        try:
-            run()
-        finally:
-            marks["run"] = timers.snapshot(pl.elapsed())
-
-    pl.out_of_time = out_of_time
-    pl.should_stop = should_stop
-    pl._consider_solution = consider_solution
-    pl._run = run_marked
-    with timers.installed():
-        result = pl.solve()
-    if result.interrupted:
-        raise KeyboardInterrupt
-    s = result.stats
-    return {
-        "seed": int(seed), "status": result.status.value,
-        "first_solution_time_s": result.first_solution_time_s,
-        "first_solution_propagations": result.first_solution_propagations,
-        "best_cost": result.best_cost,
-        "best_cost_at": {f"{b:g}": _cost_at(result.trace, b) for b in budgets},
-        "run_s": marks.get("run", {}).get("total"),
-        "samples": int(s["samples"]), "vertices": int(s["vertices"]),
-        "propagations": int(s["propagations"]),
-        "seconds_first": marks.get("first"), "seconds_run": marks.get("run"),
-        "shares_first": _shares(marks.get("first")), "shares_run": _shares(marks.get("run")),
-        "wrapped_calls": dict(timers.calls),
-        "note": result.note,
-    }
+    prof = rec.get("profile") or {}
+    first, run = _seconds(prof.get("seconds_first")), _seconds(prof.get("seconds_run"))
+    out = dict(rec)
+    out.update({
+        "best_cost_at": {f"{b:g}": _cost_at(rec["trace"], b) for b in budgets},
+        "run_s": None if run is None else run["total"],
+        "seconds_first": first, "seconds_run": run,
+        "shares_first": _shares(first), "shares_run": _shares(run),
+        "timed_calls": dict(prof.get("calls") or {}),
+        "counters": dict(prof.get("counters") or {}),
+    })
+    return out
 
 
 def default_configs() -> list[Path]:
@@ -533,21 +414,20 @@ def _summarize(config, name, planner, runs, budgets) -> dict:
         rs = [r[key] for r in rs if r[key] is not None]
         if not rs:
             return None
-        return {c: float(np.median([x[c] for x in rs])) for c in (*SHARES, "append_belief")}
+        return {c: float(np.median([x[c] for x in rs])) for c in (*SHARES, *_PARTS)}
 
     def pooled(key, rs):
         rs = [r[key] for r in rs if r[key] is not None]
         total = sum(x["total"] for x in rs)
         if not rs or not total > 0:
             return None
-        return {c: sum(x[c] for x in rs) / total for c in (*SHARES, "append_belief")}
+        return {c: sum(x[c] for x in rs) / total for c in (*SHARES, *_PARTS)}
 
     cost_at = {}
-    for b in budgets:
-        k = f"{b:g}"
-        vals = [r["best_cost_at"][k] for r in runs if r["best_cost_at"][k] is not None]
-        cost_at[k] = {"median": _median(vals), "q1q3": None if not vals else
-                      [float(x) for x in np.percentile(vals, [25, 75])], "solved": len(vals)}
+    for b in budgets:        # unsolved by b: +inf (bbt.apps.harness.stats)
+        q = _stats.cost_at(runs, b)
+        cost_at[f"{b:g}"] = {"median": q["median"], "q1q3": [q["q1"], q["q3"]],
+                             "solved": q["solved"]}
     return {
         "config": str(config), "problem": name, "planner": planner,
         "seeds": len(runs), "solved": len(solved),
@@ -591,23 +471,37 @@ def bench_planners(configs: Sequence | None = None, seeds: int = 5,
     chosen, skipped = _select_configs(default_configs() if configs is None else configs,
                                       include_slow)
     runs: dict = {(str(c), p): [] for c, _ in chosen for p in names}
-    for seed in range(seeds):
-        for config, name in chosen:
-            for planner in names:
-                rec = _profiled_run(config, planner, seed, budgets=budgets, max_time=max_time,
-                                    max_samples=max_samples)
-                runs[(str(config), planner)].append(rec)
-                if log is not None:
-                    t = rec["first_solution_time_s"]
-                    log(f"{name} {planner} seed {seed}: {rec['status']}, first solution "
-                        f"{'-' if t is None else f'{t:.2f} s'}, run {rec['run_s']:.1f} s")
+    horizon = max(budgets)
+    for config, name in chosen:
+        bench = Benchmark(Request(config, stop="time", time_limit=max(max_time, horizon),
+                                  max_samples=max_samples, seeds=seeds, profile=True,
+                                  horizon=horizon))
+        for planner in names:
+            bench.add_planner(planner)
+
+        def post(rec, config=config, name=name):
+            run = _bench_run(rec, budgets)
+            runs[(str(config), rec["planner"])].append(run)
+            if log is not None:
+                t = run["first_solution_time_s"]
+                log(f"{name} {run['planner']} seed {run['seed']}: {run['status']}, first "
+                    f"solution {'-' if t is None else f'{t:.2f} s'}, run {run['run_s']:.1f} s")
+
+        def failed(spec, seed, reason):
+            raise RuntimeError(f"{spec.key} seed {seed}: {reason}")
+
+        bench.post_run.append(post)
+        bench.on_failed.append(failed)
+        res = bench.run()
+        if res.interrupted:
+            raise KeyboardInterrupt
     results = [_summarize(c, name, p, runs[(str(c), p)], budgets)
                for c, name in chosen for p in names]
     out = {"seeds": seeds, "budgets_s": budgets, "planners": names,
            "max_samples": max_samples, "max_time_s": max_time,
            "configs": [str(c) for c, _ in chosen], "skipped": skipped, "results": results}
     out["paired"] = paired_costs(out)
-    return out
+    return json_safe(out)
 
 
 def paired_costs(r: dict, reference: str = "bbt") -> list[dict]:
@@ -622,22 +516,10 @@ def paired_costs(r: dict, reference: str = "bbt") -> list[dict]:
         if planner == reference or ref is None:
             continue
         for b in (f"{x:g}" for x in r["budgets_s"]):
-            mine = {run["seed"]: run["best_cost_at"][b] for run in s["runs"]}
-            theirs = {run["seed"]: run["best_cost_at"][b] for run in ref["runs"]}
-            common = sorted(k for k in mine if mine[k] is not None
-                            and theirs.get(k) is not None)
-            a = [mine[k] for k in common]
-            c = [theirs[k] for k in common]
-            out.append({
-                "problem": problem, "planner": planner, "reference": reference, "budget_s": b,
-                "common_seeds": len(common), "median": _median(a), "reference_median": _median(c),
-                "worse": sum(x > y * (1 + 1e-9) for x, y in zip(a, c, strict=True)),
-                "better": sum(x < y * (1 - 1e-9) for x, y in zip(a, c, strict=True)),
-                "only_planner": sum(1 for k in mine if mine[k] is not None
-                                    and theirs.get(k) is None),
-                "only_reference": sum(1 for k in theirs if theirs[k] is not None
-                                      and mine.get(k) is None),
-            })
+            p = _stats.paired(s["runs"], ref["runs"], lambda run, b=b: run["best_cost_at"][b])
+            del p["ratio_median"]
+            out.append({"problem": problem, "planner": planner, "reference": reference,
+                        "budget_s": b, **p})
     return out
 
 
@@ -647,7 +529,11 @@ def format_planners(r: dict) -> str:
     def q(d, spec):
         if d is None:
             return "-"
-        return f"{d['median']:{spec}} [{d['q1']:{spec}}, {d['q3']:{spec}}]"
+
+        def f(x):   # None: +inf, the run(s) it depends on are unsolved
+            return "inf" if x is None else format(x, spec)
+
+        return f"{f(d['median'])} [{f(d['q1'])}, {f(d['q3'])}]"
 
     def pct(d, c):
         return "-" if d is None else f"{100 * d[c]:.1f}"
@@ -810,7 +696,7 @@ def bench_scaling(vertices: int = 5000, seed: int = 0, config=None, queries: int
     of ``repeats``); ``mismatches`` counts queries where the two disagree (should be 0).
     """
     from bbt.api import settings_from_config
-    from bbt.plugins.planners import BBT, Termination
+    from bbt.engine.instrument import Profile
 
     if vertices < 3:
         raise ValueError("vertices must be at least 3")
@@ -818,50 +704,51 @@ def bench_scaling(vertices: int = 5000, seed: int = 0, config=None, queries: int
     problem, pc = _load(config)
     settings = settings_from_config(pc)
     rows: list[dict] = []
-    state: dict = {"end": None, "done": False, "t0": None, "logged": 0}
+    state: dict = {"end": None, "done": False, "t0": None, "logged": 0, "batch_t0": None}
     clock = time.perf_counter
 
-    class TimedBBT(BBT):
-        def _new_batch(self, q_next):
+    def on_event(name, source, data):
+        # the engine's events: an RRG-D batch starts (graph) / BBT reported after it (planner)
+        if state["done"]:
+            return
+        if name == "batch_start":
             t0 = clock()
             if state["t0"] is None:
                 state["t0"] = t0
             if rows:
                 rows[-1]["search_s"] = t0 - state["end"]
                 rows[-1]["batch_s"] = rows[-1]["graph_s"] + rows[-1]["search_s"]
-            if len(self.graph.states) >= vertices:
+            if len(source.states) >= vertices:
                 state["done"] = True
+                prof.request_stop()          # ends the run at the next budget check
                 return
-            super()._new_batch(q_next)
+            state["batch_t0"] = t0
+        elif name == "report" and state["batch_t0"] is not None:
+            pl = source
             t1 = clock()
-            rows.append({"batch": len(rows) + 1, "vertices": len(self.graph.states),
-                         "edges": len(self.graph.edges), "samples": self.graph.samples,
-                         "graph_s": t1 - t0, "search_s": 0.0, "batch_s": t1 - t0,
-                         "elapsed_s": t1 - state["t0"]})
-            rows[-1]["belief_nodes"] = self.tree.alive_count()
-            if log is not None and len(self.graph.states) >= state["logged"] + 500:
-                state["logged"] = len(self.graph.states)
-                log(f"  {rows[-1]['elapsed_s']:7.1f} s  {len(self.graph.states)} vertices")
+            rows.append({"batch": len(rows) + 1, "vertices": len(pl.graph.states),
+                         "edges": len(pl.graph.edges), "samples": pl.graph.samples,
+                         "graph_s": t1 - state["batch_t0"], "search_s": 0.0,
+                         "batch_s": t1 - state["batch_t0"], "elapsed_s": t1 - state["t0"],
+                         "belief_nodes": pl.tree.alive_count()})
+            state["batch_t0"] = None
+            if log is not None and len(pl.graph.states) >= state["logged"] + 500:
+                state["logged"] = len(pl.graph.states)
+                log(f"  {rows[-1]['elapsed_s']:7.1f} s  {len(pl.graph.states)} vertices")
             state["end"] = clock()
-
-        def expand(self, nodes):
-            return [] if state["done"] else super().expand(nodes)
-
-        def should_stop(self):
-            return state["done"] or super().should_stop()
-
-        def _run(self):
-            super()._run()
+        elif name == "run_end":
             state["run_end"] = clock()
 
-    term = Termination(stop="exhaust", max_samples=max(50 * vertices, 1000))
-    pl = TimedBBT(problem, seed=seed, termination=term, settings=settings)
-    result = pl.solve()
+    prof = Profile(on_event=on_event)
+    request = Request(config, stop="exhaust", max_samples=max(50 * vertices, 1000),
+                      seeds=[seed])
+    result, _ = plan_one(request, PlannerSpec("bbt"), seed, profile=prof)
     if result.interrupted:
         raise KeyboardInterrupt
     if rows and not state["done"]:
         rows[-1]["search_s"] = state["run_end"] - state["end"]
         rows[-1]["batch_s"] = rows[-1]["graph_s"] + rows[-1]["search_s"]
+    pl = result.planner_obj
     g = pl.graph
     n = len(g.states)
     d = max(pl.sampler.dim, 1)

@@ -23,32 +23,28 @@ so the comparison is paired.  ``bbt compare`` (:mod:`bbt.apps.cli`) is a thin wr
 
 from __future__ import annotations
 
-import contextlib
 import csv
-import hashlib
 import io
 import json
-import logging
 import math
-import os
 import sys
-import uuid
-import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from bbt.apps.harness import stats as _stats
+from bbt.apps.harness.benchmark import Benchmark, Request, sweep_key
+from bbt.apps.harness.executors import DaskExecutor, ExecutorError, SequentialExecutor
+from bbt.apps.harness.records import CSV_COLUMNS, atomic_write, json_safe, run_filename
+from bbt.apps.harness.run import run_one
+
 __all__ = ["CompareError", "CompareResult", "compare", "run_one", "sweep_key", "summarize",
            "format_table", "run_filename", "CSV_COLUMNS", "STOP_MODES"]
 
 STOP_MODES = ("first", "time", "exhaust")
-
-#: Columns of ``runs.csv`` (in this order).
-CSV_COLUMNS = ("planner", "seed", "status", "first_solution_time_s",
-               "first_solution_propagations", "best_cost", "propagations", "samples",
-               "vertices", "belief_nodes", "elapsed_s")
+_atomic_write = atomic_write
 
 
 class CompareError(ValueError):
@@ -56,194 +52,44 @@ class CompareError(ValueError):
 
 
 # ------------------------------------------------------------------------------------------
-# one run
-def run_one(config_path: str, overrides: Sequence[str] | None, planner: str, seed: int,
-            time_limit: float | None, max_samples: int | None, stop: str) -> dict:
-    """Plan one ``(planner, seed)`` pair of a sweep and return its record.
-
-    A top-level function so that it can be shipped to Dask workers: it receives only the
-    file name and the scalar settings, loads the problem itself, and returns a plain,
-    JSON-able dict (the planner object is not kept).
-
-    Parameters
-    ----------
-    config_path : str
-        Problem file (TOML); it must be readable where the function runs.
-    overrides : sequence of str or None
-        ``KEY=VALUE`` overrides, applied as ``bbt plan --set`` does.
-    planner : str
-        ``"bbt"`` or ``"rrbt"``.
-    seed : int
-        Sampling seed.
-    time_limit : float or None
-        Wall-clock budget in seconds (``None``: the file's ``planner.time_limit``).
-    max_samples : int or None
-        Sample budget (``None``: the file's ``planner.max_samples``).
-    stop : str
-        ``"first"``, ``"time"`` or ``"exhaust"``.
-
-    Returns
-    -------
-    dict
-        ``planner``, ``seed``, ``status``, ``first_solution_time_s``,
-        ``first_solution_propagations``, ``best_cost``, ``propagations``, ``samples``,
-        ``vertices``, ``belief_nodes``, ``elapsed_s``, ``trace`` (``[[t, cost], ...]``) and
-        a few extras (``problem``, ``edges``, ``note``, ``max_collision_probability``).
-
-    Raises
-    ------
-    KeyboardInterrupt
-        When the run was interrupted: an incomplete run must not be recorded as finished.
-    bbt.apps.config.ConfigError
-        When the problem file cannot be used.
-    """
-    from bbt.api import plan
-    from bbt.apps.config import load_problem
-
-    problem, pc = load_problem(config_path, list(overrides or []))
-    result = plan(problem, pc, planner=planner, seed=int(seed), stop=stop,
-                  time_limit=time_limit, max_samples=max_samples)
-    if result.interrupted:
-        raise KeyboardInterrupt
-    s = result.stats
-
-    def opt(x, kind):
-        return None if x is None else kind(x)
-
-    return {
-        "planner": str(planner),
-        "seed": int(seed),
-        "status": result.status.value,
-        "first_solution_time_s": opt(result.first_solution_time_s, float),
-        "first_solution_propagations": opt(result.first_solution_propagations, int),
-        "best_cost": opt(result.best_cost, float),
-        "propagations": int(s["propagations"]),
-        "samples": int(s["samples"]),
-        "vertices": int(s["vertices"]),
-        "belief_nodes": int(s["belief_nodes"]),
-        "elapsed_s": float(result.elapsed_s),
-        "trace": [[float(t), float(c)] for t, c in result.trace],
-        "problem": problem.name,
-        "edges": int(s["edges"]),
-        "note": result.note,
-        "max_collision_probability": None if result.path is None
-        else float(result.path.max_collision_probability),
-    }
-
-
-# ------------------------------------------------------------------------------------------
-# bookkeeping
-def sweep_key(config_path: str | Path, overrides: Sequence[str] | None,
-              time_limit: float | None, max_samples: int | None, stop: str) -> dict:
-    """The identity of a sweep's settings, stored in every record under ``key``.
-
-    A saved run is reused only when its key equals the current one: same problem-file
-    content (SHA-256 of its bytes), same overrides (in order), same time limit, sample
-    budget and stop mode.
-    """
-    try:
-        digest = hashlib.sha256(Path(config_path).read_bytes()).hexdigest()
-    except OSError:
-        digest = None
-    return {
-        "config_sha256": digest,
-        "overrides": list(overrides or []),
-        "time_limit": None if time_limit is None else float(time_limit),
-        "max_samples": None if max_samples is None else int(max_samples),
-        "stop": stop,
-    }
-
-
-def run_filename(planner: str, seed: int) -> str:
-    """``{planner}-seed{seed}.json``: the record's file name under ``DIR/runs/``."""
-    return f"{planner}-seed{int(seed)}.json"
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder + os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with open(tmp, "x", encoding="utf-8", newline="") as fh:   # honours the umask
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def _load_record(path: Path, planner: str, seed: int, key: dict) -> dict | None:
-    """The saved record at ``path`` if it belongs to this sweep, else ``None``."""
-    try:
-        rec = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    if not isinstance(rec, dict):
-        return None
-    if rec.get("key") != key or rec.get("planner") != planner or rec.get("seed") != seed:
-        return None
-    return rec
-
-
-# ------------------------------------------------------------------------------------------
-# statistics
-def _stats(values: Iterable[float], *, quartiles: bool = True) -> dict:
-    v = np.asarray([x for x in values if x is not None], dtype=float)
-    if v.size == 0:
-        keys = ("median", "min", "max") + (("q1", "q3", "iqr") if quartiles else ())
-        return dict.fromkeys(keys)
-    out = {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max())}
-    if quartiles:
-        q1, q3 = np.percentile(v, [25, 75])
-        out.update(q1=float(q1), q3=float(q3), iqr=float(q3 - q1))
-    return out
-
-
+# statistics (all from bbt.apps.harness.stats: unsolved runs count as +inf)
 def summarize(records: Sequence[dict], planners: Sequence[str],
               runs_expected: int | None = None) -> dict:
-    """Per-planner statistics of a sweep's records.
+    """Per-planner statistics of a sweep's records (:mod:`bbt.apps.harness.stats`).
 
-    Parameters
-    ----------
-    records : sequence of dict
-        Records as returned by :func:`run_one`.
-    planners : sequence of str
-        Planner names, in the order to report them.
-    runs_expected : int, optional
-        Seeds per planner in the sweep (reported next to the runs actually done).
+    Unsolved runs count as +inf (time, propagations and cost), so a median is finite only
+    when more than half of the runs are solved; ``success_rate`` is beside it.  +inf is
+    ``None`` in the returned (JSON-safe) dict.
 
     Returns
     -------
     dict
         ``per_planner``: for every planner ``runs``, ``solved``, ``success_rate`` (over the
-        runs done), ``first_solution_time_s`` and ``first_solution_propagations``
-        (median/min/max/q1/q3/iqr over the solved runs) and ``best_cost``
-        (median/min/max); ``ratios_rrbt_over_bbt``: ratios of those medians when both
-        planners have them (``None`` otherwise).
+        runs done), ``first_solution_time_s``, ``first_solution_propagations`` and
+        ``best_cost`` (median/min/max/q1/q3/iqr over all runs done); ``ratios_rrbt_over_bbt``:
+        ratios of those medians when both are finite (``None`` otherwise).
     """
     per = {}
     for name in planners:
         rs = [r for r in records if r["planner"] == name]
-        solved = [r for r in rs if r["status"] == "solved"]
+        fs = _stats.first_solution_stats(rs)
         per[name] = {
-            "runs": len(rs),
+            "runs": fs["runs"],
             "runs_expected": runs_expected,
-            "solved": len(solved),
-            "success_rate": len(solved) / len(rs) if rs else None,
-            "first_solution_time_s": _stats(r["first_solution_time_s"] for r in solved),
-            "first_solution_propagations":
-                _stats(r["first_solution_propagations"] for r in solved),
-            "best_cost": _stats((r["best_cost"] for r in solved), quartiles=False),
+            "solved": fs["solved"],
+            "success_rate": fs["success_rate"],
+            **{k: {q: fs[k][q] for q in ("median", "min", "max", "q1", "q3", "iqr")}
+               for k in ("first_solution_time_s", "first_solution_propagations",
+                         "best_cost")},
         }
     ratios = None
     if "bbt" in per and "rrbt" in per:
         ratios = {}
         for k in ("first_solution_time_s", "first_solution_propagations", "best_cost"):
             a, b = per["rrbt"][k]["median"], per["bbt"][k]["median"]
-            ratios[k] = a / b if a is not None and b not in (None, 0) else None
-    return {"per_planner": per, "ratios_rrbt_over_bbt": ratios}
+            ok = a is not None and b is not None and math.isfinite(a) and math.isfinite(b)
+            ratios[k] = a / b if ok and b != 0 else None
+    return json_safe({"per_planner": per, "ratios_rrbt_over_bbt": ratios})
 
 
 def _fmt(x, spec: str) -> str:
@@ -290,17 +136,9 @@ def _write_csv(path: Path, records: Sequence[dict]) -> None:
 # ------------------------------------------------------------------------------------------
 # figures
 def cost_curves(records: Sequence[dict], grid: np.ndarray) -> np.ndarray:
-    """Best cost of every run on ``grid`` (rows: runs), NaN where it has no solution yet."""
-    out = np.full((len(records), len(grid)), np.nan)
-    for i, r in enumerate(records):
-        tr = r.get("trace") or []
-        if not tr:
-            continue
-        t, c = np.asarray(tr, dtype=float).T
-        idx = np.searchsorted(t, grid, side="right") - 1
-        ok = idx >= 0
-        out[i, ok] = c[idx[ok]]
-    return out
+    """Best cost of every run on ``grid`` (rows: runs), +inf where it has no solution yet
+    (:func:`bbt.apps.harness.stats.cost_on_grid`)."""
+    return _stats.cost_on_grid(records, grid)
 
 
 def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filename,
@@ -308,8 +146,9 @@ def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filena
     """Median best cost over time per planner, IQR band, and the fraction solved.
 
     Every run is put on a common time grid ``[0, t_max]``; a run without a solution yet
-    is missing (not counted) in the median and quartiles of the cost, and counts as not
-    solved in the lower panel.
+    counts as +inf cost (:mod:`bbt.apps.harness.stats`), so the median is drawn once more
+    than half of the runs are solved, and the band is open to the top while the upper
+    quartile is not solved yet; the lower panel shows the fraction solved.
     """
     from bbt.apps.plotting import plt  # pyplot with the Agg backend
 
@@ -318,29 +157,28 @@ def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filena
     grid = np.linspace(0.0, t_max, 400)
     fig, (ax, axf) = plt.subplots(2, 1, figsize=(6.5, 5.5), sharex=True,
                                   gridspec_kw={"height_ratios": [3, 1]})
-    for i, name in enumerate(planners):
+    curves = {}
+    for name in planners:
         rs = [r for r in records if r["planner"] == name]
-        if not rs:
+        if rs:
+            curves[name] = (rs, _stats.cost_over_time(rs, grid))
+    finite = np.concatenate([st[k][np.isfinite(st[k])] for _, st in curves.values()
+                             for k in ("q1", "median", "q3")] or [np.zeros(0)])
+    top = float(finite.max()) * 1.05 if finite.size else 1.0
+    for i, name in enumerate(planners):
+        if name not in curves:
             continue
+        rs, st = curves[name]
         color = f"C{i}"
-        cur = cost_curves(rs, grid)
-        solved = np.isfinite(cur)
-        frac = solved.mean(axis=0)
-        have = solved.any(axis=0)
-        med = np.full(len(grid), np.nan)
-        q1 = np.full(len(grid), np.nan)
-        q3 = np.full(len(grid), np.nan)
-        if have.any():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                med[have] = np.nanmedian(cur[:, have], axis=0)
-                q1[have], q3[have] = np.nanpercentile(cur[:, have], [25, 75], axis=0)
+        med = np.where(np.isfinite(st["median"]), st["median"], np.nan)
+        q1 = np.where(np.isfinite(st["q1"]), st["q1"], np.nan)
+        q3 = np.where(np.isfinite(st["q3"]), st["q3"], np.where(np.isfinite(q1), top, np.nan))
         n_solved = sum(1 for r in rs if r["status"] == "solved")
         ax.plot(grid, med, color=color, lw=1.8,
                 label=f"{name.upper()} median ({n_solved}/{len(rs)} solved)")
         ax.fill_between(grid, q1, q3, color=color, alpha=0.25, lw=0, label=f"{name.upper()} IQR")
-        axf.step(grid, frac, where="post", color=color, lw=1.5, label=name.upper())
-    ax.set_ylabel("best cost (median, IQR band)\nover runs solved so far", fontsize=8)
+        axf.step(grid, st["solved"], where="post", color=color, lw=1.5, label=name.upper())
+    ax.set_ylabel("best cost (median, IQR band)\nunsolved runs as +inf", fontsize=8)
     ax.set_title(title or "best cost over time", fontsize=9)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
@@ -386,66 +224,6 @@ def plot_first_solution(records: Sequence[dict], planners: Sequence[str], filena
     fig.tight_layout()
     fig.savefig(filename, dpi=150)
     plt.close(fig)
-
-
-# ------------------------------------------------------------------------------------------
-# execution
-def _run_sequential(tasks, args, on_result, on_error) -> None:
-    for planner, seed in tasks:
-        try:
-            rec = run_one(*args(planner, seed))
-        except KeyboardInterrupt:
-            raise
-        except Exception as exc:  # noqa: BLE001 - one failed run must not lose the sweep
-            on_error(planner, seed, exc)
-            continue
-        on_result(planner, seed, rec)
-
-
-def _ignore_sigint() -> None:
-    """Run on local workers: Ctrl-C is handled by the sweep, which closes the cluster."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _run_dask(tasks, args, on_result, on_error, *, workers: int | None,
-              scheduler: str | None) -> None:
-    import distributed
-    from distributed import as_completed
-
-    with contextlib.ExitStack() as stack:
-        if scheduler is not None:
-            try:
-                client = stack.enter_context(distributed.Client(scheduler, timeout="10s"))
-            except (OSError, TimeoutError) as exc:
-                raise CompareError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
-        else:
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True,
-                dashboard_address=None, silence_logs=logging.ERROR,
-                env={"OPENBLAS_NUM_THREADS": "1"}))
-            client = stack.enter_context(distributed.Client(cluster))
-            with contextlib.suppress(Exception):
-                client.run(_ignore_sigint)
-        futures = {}
-        for planner, seed in tasks:
-            fut = client.submit(run_one, *args(planner, seed), pure=False,
-                                key=f"bbt-compare-{planner}-seed{seed}-{os.urandom(4).hex()}")
-            futures[fut] = (planner, seed)
-        try:
-            for fut in as_completed(list(futures)):
-                planner, seed = futures.pop(fut)
-                try:
-                    rec = fut.result()
-                except Exception as exc:  # noqa: BLE001
-                    on_error(planner, seed, exc)
-                    continue
-                on_result(planner, seed, rec)
-        finally:
-            if futures:
-                with contextlib.suppress(Exception):
-                    client.cancel(list(futures))
 
 
 # ------------------------------------------------------------------------------------------
@@ -610,63 +388,45 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
         raise CompareError(str(exc)) from None
 
     out = Path(out)
-    runs_dir = out / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
     config_abs = str(config.resolve())
     key = sweep_key(config, overrides, time_limit, max_samples, stop)
-
+    bench = Benchmark(Request(config_abs, overrides, time_limit, max_samples, stop,
+                              seed_list), out, force=force)
+    for name in names:
+        bench.add_planner(name)
     pairs = [(p, s) for s in seed_list for p in names]      # interleave planners per seed
-    done: dict[tuple[str, int], dict] = {}
-    loaded: list[tuple[str, int]] = []
-    if not force:
-        for p, s in pairs:
-            rec = _load_record(runs_dir / run_filename(p, s), p, s, key)
-            if rec is not None:
-                done[(p, s)] = rec
-                loaded.append((p, s))
-    todo = [ps for ps in pairs if ps not in done]
-    ran: list[tuple[str, int]] = []
-    failed: dict[tuple[str, int], str] = {}
-    interrupted = False
 
     from tqdm import tqdm
 
-    bar = tqdm(total=len(pairs), initial=len(loaded), desc="runs", unit="run",
-               file=sys.stderr, disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=len(pairs), desc="runs", unit="run", file=sys.stderr,
+               disable=not progress, dynamic_ncols=True)
 
-    def args(planner, seed):
-        return (config_abs, overrides, planner, seed, time_limit, max_samples, stop)
-
-    def on_result(planner, seed, rec):
-        rec = dict(rec)
-        rec["key"] = key
-        rec["config"] = config_abs
-        _atomic_write(runs_dir / run_filename(planner, seed), json.dumps(rec, indent=1))
-        done[(planner, seed)] = rec
-        ran.append((planner, seed))
-        bar.set_postfix_str(f"{planner} seed {seed}: {rec['status']}", refresh=False)
+    def on_result(rec):
+        bar.set_postfix_str(f"{rec['planner']} seed {rec['seed']}: {rec['status']}",
+                            refresh=False)
         bar.update(1)
         if on_run is not None:
             on_run(rec)
 
-    def on_error(planner, seed, exc):
-        msg = f"{type(exc).__name__}: {exc}"
-        failed[(planner, seed)] = msg
-        bar.write(f"bbt compare: {planner} seed {seed} failed: {msg}", file=sys.stderr)
+    def on_failed(spec, seed, msg):
+        bar.write(f"bbt compare: {spec.key} seed {seed} failed: {msg}", file=sys.stderr)
         bar.update(1)
 
+    bench.on_loaded.append(lambda rec: bar.update(1))
+    bench.post_run.append(on_result)
+    bench.on_failed.append(on_failed)
+    if workers is None and scheduler is None:
+        executor = SequentialExecutor()
+    else:
+        executor = DaskExecutor(workers=workers, scheduler=scheduler)
     try:
-        if todo:
-            if workers is None and scheduler is None:
-                _run_sequential(todo, args, on_result, on_error)
-            else:
-                _run_dask(todo, args, on_result, on_error, workers=workers,
-                          scheduler=scheduler)
-    except KeyboardInterrupt:
-        interrupted = True
+        res = bench.run(executor)
+    except ExecutorError as exc:
+        raise CompareError(str(exc)) from None
     finally:
         bar.close()
-
+    loaded, ran, failed, interrupted = res.loaded, res.ran, res.failed, res.interrupted
+    done = {(r["planner"], r["seed"]): r for r in res.records}
     records = [done[ps] for ps in sorted(done, key=lambda ps: (names.index(ps[0]), ps[1]))]
     summary = summarize(records, names, runs_expected=len(seed_list))
     summary = {
@@ -682,7 +442,7 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
         "missing": [{"planner": p, "seed": s} for p, s in pairs if (p, s) not in done],
         **summary,
     }
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=1))
+    _atomic_write(out / "summary.json", json.dumps(json_safe(summary), indent=1))
     _write_csv(out / "runs.csv", records)
     if plots:
         what = f"{problem.name}: {len(seed_list)} seeds, stop {stop}"
