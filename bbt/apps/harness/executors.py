@@ -12,8 +12,10 @@ cancels what is pending and propagates.
   (``KilledWorker``, lost connection) is resubmitted up to ``retries`` times (default once),
   then reported as failed with the reason; the sweep goes on.  On a local cluster the
   scheduler gives up on a task at its first worker death (``allowed-failures = 0``) so that
-  the resubmission here is the one retry policy; an existing scheduler keeps its own
-  setting (it retries on its own first).
+  the resubmission here is the one retry policy, and sends a run to a worker only when the
+  worker is free (``worker-saturation = 1``), so that a worker's death fails only the run
+  it was running; an existing scheduler keeps its own settings (it retries on its own
+  first, and may charge a death to runs queued on that worker).
 """
 
 from __future__ import annotations
@@ -96,7 +98,10 @@ class DaskExecutor:
                     raise ExecutorError(f"--scheduler {self.scheduler}: cannot connect: "
                                         f"{exc}") from None
             else:
-                with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+                # a task is sent to a worker only when that worker is free
+                # (saturation 1), so a dead worker takes down only the run it was running
+                with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                                      "distributed.scheduler.worker-saturation": 1.0}):
                     cluster = stack.enter_context(distributed.LocalCluster(
                         n_workers=self.workers, threads_per_worker=1, processes=True,
                         dashboard_address=None, silence_logs=logging.CRITICAL,
