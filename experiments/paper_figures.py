@@ -41,6 +41,9 @@ import numpy as np  # noqa: E402
 
 from bbt.api import plan  # noqa: E402
 from bbt.apps.config import load_problem  # noqa: E402
+from bbt.apps.harness import stats as hstats  # noqa: E402
+from bbt.apps.harness.benchmark import Benchmark, Request  # noqa: E402
+from bbt.apps.harness.executors import SequentialExecutor  # noqa: E402
 from bbt.apps.plotting import (  # noqa: E402
     draw_belief_tree,
     draw_environment,
@@ -60,9 +63,15 @@ NO_SAMPLE_CAP = 10**9        # stop="time" runs: the time limit is the only budg
 
 
 def env_file(env: str) -> Path:
-    """``env1`` -> double_integrator_env1.toml; any other experiment by its file stem."""
-    direct = HERE / f"{env}.toml"
-    return direct if direct.is_file() else HERE / f"double_integrator_{env}.toml"
+    """``env1`` -> double_integrator_env1.toml; any other experiment by its file stem; the
+    installed package's examples (``bbt/examples``) first, then this folder."""
+    from importlib import resources
+
+    for folder in (Path(str(resources.files("bbt") / "examples")), HERE):
+        for name in (f"{env}.toml", f"double_integrator_{env}.toml"):
+            if (folder / name).is_file():
+                return folder / name
+    return HERE / f"double_integrator_{env}.toml"
 
 
 def log(msg: str) -> None:
@@ -88,6 +97,31 @@ class RunSummary:
     elapsed_s: float = 0.0
 
 
+    @classmethod
+    def from_record(cls, rec: dict) -> RunSummary:
+        """From a harness record (:mod:`bbt.apps.harness.records`)."""
+        trace = [(float(t), float(c)) for t, c in rec.get("trace") or ()]
+        return cls(planner=rec["planner"], seed=rec["seed"], solved=rec["status"] == "solved",
+                   first_time=rec["first_solution_time_s"],
+                   first_props=rec["first_solution_propagations"],
+                   first_cost=trace[0][1] if trace else None, best_cost=rec["best_cost"],
+                   trace=trace, samples=rec.get("samples", 0),
+                   propagations=rec.get("propagations", 0),
+                   belief_nodes=rec.get("belief_nodes", 0), elapsed_s=rec.get("elapsed_s", 0.0))
+
+    def as_record(self) -> dict:
+        """The fields of a harness record that the statistics read."""
+        return {"planner": self.planner, "seed": self.seed,
+                "status": "solved" if self.solved else "no_solution",
+                "first_solution_time_s": self.first_time,
+                "first_solution_propagations": self.first_props, "best_cost": self.best_cost,
+                "trace": [list(x) for x in self.trace]}
+
+
+def _record(r) -> dict:
+    return r.as_record() if isinstance(r, RunSummary) else r
+
+
 def summarize(result) -> RunSummary:
     s = result.stats
     return RunSummary(
@@ -102,12 +136,6 @@ def summarize(result) -> RunSummary:
 def run_first(problem, pc, planner: str, seed: int, time_cap: float):
     """Plan until the first solution (the file's sample budget, a generous time cap)."""
     return plan(problem, pc, planner=planner, seed=seed, stop="first", time_limit=time_cap)
-
-
-def run_timed(problem, pc, planner: str, seed: int, time_limit: float):
-    """Plan for ``time_limit`` seconds of wall clock, improving the solution."""
-    return plan(problem, pc, planner=planner, seed=seed, stop="time", time_limit=time_limit,
-                max_samples=NO_SAMPLE_CAP)
 
 
 def validate(result, problem, runs: int = SIM_RUNS, seed: int = 0):
@@ -180,43 +208,16 @@ def solution_figure(problem, result, sim, filename: Path, title: str, earlier=No
     plt.close(fig)
 
 
-def best_cost_on_grid(trace, grid: np.ndarray) -> np.ndarray:
-    """The best-cost step function of one run on ``grid`` (inf before the first solution)."""
-    out = np.full(len(grid), np.inf)
-    for t, c in trace:                       # trace: improving solutions in time order
-        out[grid >= t] = np.minimum(out[grid >= t], c)
-    return out
-
-
-def quantile(a: np.ndarray, p: float, axis: int = 0) -> np.ndarray:
-    """Linear-interpolation quantile (numpy's default) that is well defined with +inf.
-
-    Unsolved runs count as +inf: a quantile is +inf as soon as it depends on one of them
-    (numpy would give nan for ``0 * inf``).
-    """
-    a = np.sort(np.asarray(a, float), axis=axis)
-    n = a.shape[axis]
-    h = (n - 1) * p
-    lo, hi = int(np.floor(h)), int(np.ceil(h))
-    a_lo, a_hi = np.take(a, lo, axis=axis), np.take(a, hi, axis=axis)
-    if lo == hi:
-        return a_lo
-    with np.errstate(invalid="ignore"):
-        out = a_lo + (h - lo) * (a_hi - a_lo)
-    return np.where(np.isinf(a_hi), np.inf, out)
-
-
-def cost_statistics(runs: list[RunSummary], grid: np.ndarray) -> dict:
-    """Median and quartiles over seeds of the best cost at every grid time.
-
-    Unsolved runs count as an infinite cost, so a quantile is finite only once enough of the
-    seeds have a solution (the curves start there).
-    """
-    C = np.array([best_cost_on_grid(r.trace, grid) for r in runs])
-    q = {k: quantile(C, p) for k, p in (("q25", 0.25), ("median", 0.5), ("q75", 0.75))}
+def cost_statistics(runs: list, grid: np.ndarray) -> dict:
+    """Median and quartiles over seeds of the best cost at every grid time
+    (:func:`bbt.apps.harness.stats.cost_over_time`: unsolved runs count as an infinite
+    cost, so a quantile is finite only once enough of the seeds have a solution; the curves
+    start there).  ``runs``: RunSummary objects or harness records."""
+    st = hstats.cost_over_time([_record(r) for r in runs], grid)
+    q = {"q25": st["q1"], "median": st["median"], "q75": st["q3"]}
     for k in q:
         q[k] = np.where(np.isfinite(q[k]), q[k], np.nan)
-    q["solved"] = np.isfinite(C).mean(axis=0)
+    q["solved"] = st["solved"]
     return q
 
 
@@ -257,11 +258,11 @@ def cost_figure(stats: dict, grid: np.ndarray, filename: Path, title: str, nseed
 
 # -- tables -----------------------------------------------------------------------------------
 def quantiles(values) -> tuple[float, float, float]:
-    """(q25, median, q75) with unsolved runs (None) as +inf."""
-    a = np.array([np.inf if v is None else float(v) for v in values])
-    if a.size == 0:
+    """(q25, median, q75) with unsolved runs (None) as +inf (:mod:`bbt.apps.harness.stats`)."""
+    q = hstats.quartiles(values)
+    if not q["n"]:
         return (np.inf, np.inf, np.inf)
-    return tuple(float(quantile(a, p)) for p in (0.25, 0.5, 0.75))
+    return (q["q1"], q["median"], q["q3"])
 
 
 def fmt(v: float, spec: str = ".2f", limit: float | None = None) -> str:
@@ -270,16 +271,25 @@ def fmt(v: float, spec: str = ".2f", limit: float | None = None) -> str:
     return format(v, spec)
 
 
-def table_rows(runs: dict[str, list[RunSummary]]) -> dict[str, dict]:
+def table_rows(runs: dict[str, list]) -> dict[str, dict]:
+    """Per planner: (q25, median, q75) of the time, propagations and best cost (first
+    solution stats of :mod:`bbt.apps.harness.stats`, unsolved as +inf) and of the first goal
+    node's cost, and the median propagation rate.  ``runs``: RunSummary lists or records."""
     rows = {}
     for name, rs in runs.items():
-        t = quantiles([r.first_time for r in rs])
-        p = quantiles([r.first_props for r in rs])
-        c = quantiles([r.best_cost for r in rs])
+        rs = [r if isinstance(r, RunSummary) else RunSummary.from_record(r) for r in rs]
+        fs = hstats.first_solution_stats([r.as_record() for r in rs])
+
+        def q3(key, fs=fs):
+            q = fs[key]
+            return (q["q1"], q["median"], q["q3"]) if q["n"] else (np.inf,) * 3
+
         f = quantiles([r.first_cost for r in rs])
         rate = float(np.median([r.propagations / max(r.elapsed_s, 1e-9) for r in rs]))
-        rows[name] = {"solved": sum(r.solved for r in rs), "total": len(rs), "time": t,
-                      "props": p, "cost": c, "first_cost": f, "rate": rate}
+        rows[name] = {"solved": fs["solved"], "total": fs["runs"],
+                      "time": q3("first_solution_time_s"),
+                      "props": q3("first_solution_propagations"), "cost": q3("best_cost"),
+                      "first_cost": f, "rate": rate}
     return rows
 
 
@@ -427,20 +437,37 @@ def run_environment(env: str, out: Path, seeds: int, time_limit: float,
 
     # Cost over time: both planners on seeds 0..N-1 for the time limit (the BBT runs' final
     # plans are kept for the improved-solution figure).
+    # The harness runs them (bbt.apps.harness): same loop, records and statistics as
+    # `bbt compare`.
     runs: dict[str, list[RunSummary]] = {name: [] for name in PLANNERS}
     final_paths: dict[int, object] = {}
-    for seed in range(seeds):
-        for name in PLANNERS:
-            res = run_timed(problem, pc, name, seed, time_limit)
-            r = summarize(res)
-            if name == "bbt" and res:
-                final_paths[seed] = res.path
-            del res
-            runs[name].append(r)
-            log(f"  {name.upper()} seed {seed} ({time_limit:g} s): "
-                f"first {fmt(r.first_time, '.2f')} s / {fmt(r.first_props, '.0f')} props, "
-                f"best {fmt(r.best_cost, '.1f')} (first {fmt(r.first_cost, '.1f')}), "
-                f"{r.samples} samples")
+    bench = Benchmark(Request(env_file(env), stop="time", time_limit=time_limit,
+                              max_samples=NO_SAMPLE_CAP, seeds=seeds))
+    for name in PLANNERS:
+        bench.add_planner(name)
+
+    def keep_path(spec, seed, res):
+        if spec.key == "bbt" and res:
+            final_paths[seed] = res.path
+
+    def logged(rec):
+        r = RunSummary.from_record(rec)
+        runs[r.planner].append(r)
+        log(f"  {r.planner.upper()} seed {r.seed} ({time_limit:g} s): "
+            f"first {fmt(r.first_time, '.2f')} s / {fmt(r.first_props, '.0f')} props, "
+            f"best {fmt(r.best_cost, '.1f')} (first {fmt(r.first_cost, '.1f')}), "
+            f"{r.samples} samples")
+
+    def failed(spec, seed, reason):
+        raise RuntimeError(f"{spec.key} seed {seed}: {reason}")
+
+    bench.on_plan = keep_path
+    bench.post_run.append(logged)
+    bench.on_failed.append(failed)
+    if bench.run(SequentialExecutor()).interrupted:
+        raise KeyboardInterrupt
+    for name in PLANNERS:
+        runs[name].sort(key=lambda r: r.seed)
 
     # Improved solution (Fig. 6c): BBT's plan after the time limit, seed FIG_SEED -- or, if
     # that run never improved on its first solution, the seed that improved the most.

@@ -141,6 +141,12 @@ def cost_curves(records: Sequence[dict], grid: np.ndarray) -> np.ndarray:
     return _stats.cost_on_grid(records, grid)
 
 
+def cost_over_time(records: Sequence[dict], planner: str, grid) -> dict:
+    """The statistics the cost figure draws for ``planner`` (median, q1, q3 and fraction
+    solved on ``grid``; :func:`bbt.apps.harness.stats.cost_over_time`)."""
+    return _stats.cost_over_time([r for r in records if r["planner"] == planner], grid)
+
+
 def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filename,
                         t_max: float | None = None, title: str = "") -> None:
     """Median best cost over time per planner, IQR band, and the fraction solved.
@@ -161,7 +167,7 @@ def plot_cost_over_time(records: Sequence[dict], planners: Sequence[str], filena
     for name in planners:
         rs = [r for r in records if r["planner"] == name]
         if rs:
-            curves[name] = (rs, _stats.cost_over_time(rs, grid))
+            curves[name] = (rs, cost_over_time(rs, name, grid))
     finite = np.concatenate([st[k][np.isfinite(st[k])] for _, st in curves.values()
                              for k in ("q1", "median", "q3")] or [np.zeros(0)])
     top = float(finite.max()) * 1.05 if finite.size else 1.0
