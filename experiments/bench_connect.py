@@ -56,8 +56,8 @@ def di_symbolic() -> SymbolicModel:
 def car4():
     from bbt.apps.config import load_problem
 
-    problem, _ = load_problem(HERE / "car4_symbolic.toml")
-    return problem.model, dict(problem.steering_options)
+    problem, method = load_problem(HERE / "car4_symbolic.toml")
+    return problem.model, dict(method.steering_params)
 
 
 def pairs(kind: str, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:

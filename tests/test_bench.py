@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -107,31 +106,32 @@ def test_planners_every_planner_and_keys(planners):
                 "solved"] == 1
         for key in ("time_shares_first", "time_shares_first_pooled", "time_shares_run"):
             shares = s[key]
-            assert set(shares) == {*bench.SHARES, "append_belief"}
+            assert set(shares) == {*bench.SHARES, "append_belief", "sampling"}
             assert all(_positive(shares[c]) for c in bench.SHARES if c != "nearest")
             assert 0 <= shares["nearest"] < 1
             assert 0 <= shares["append_belief"] <= shares["bookkeeping"]
         run = s["runs"][0]
+        assert math.isclose(sum(run["shares_first"][c] for c in bench.SHARES), 1.0)
         for key in ("seconds_first", "seconds_run"):
             sec = run[key]
-            # the wrapped categories are measured (bookkeeping is the remainder, clamped at
-            # 0): they must fit in the run's wall time, and the planner's own loops,
-            # queues and sampling take some of it
+            # the timed categories are measured ("bookkeeping" is the remainder): they
+            # must fit in the run's wall time, and the planner's own loops take some of it
             timed = sum(sec[c] for c in bench.SHARES if c != "bookkeeping")
             assert all(sec[c] > 0 for c in ("steering", "propagation", "chance")), key
             assert 0 < timed < sec["total"], key
             assert sec["bookkeeping"] == pytest.approx(sec["total"] - timed), key
-            assert 0 < sec["append_belief"] < sec["bookkeeping"], key
-        # the first-solution snapshot is taken right after the solution's own clock reading
+        # the first-solution snapshot is taken right after the solution's clock reading
         assert (run["first_solution_time_s"] <= run["seconds_first"]["total"]
                 <= run["seconds_run"]["total"])
         assert run["seconds_first"]["total"] - run["first_solution_time_s"] < 0.1
-        assert run["wrapped_calls"]["steering"] > 0 and run["wrapped_calls"]["chance"] > 0
+        assert run["timed_calls"]["steering"] > 0 and run["timed_calls"]["chance"] > 0
+        assert run["counters"]["propagations"] == run["propagations"]
 
 
-def test_planners_restores_the_wrapped_functions(planners):
-    for cls, name, _ in bench._timed_targets():
-        assert not hasattr(cls.__dict__[name], "__wrapped__"), (cls.__name__, name)
+def test_planners_leave_the_instrumentation_off(planners):
+    from bbt.engine import instrument
+
+    assert instrument.active() is None
 
 
 def test_planners_skips_casadi_and_unloadable(tmp_path):
@@ -145,8 +145,12 @@ def test_planners_skips_casadi_and_unloadable(tmp_path):
 
 
 def test_time_shares_exclusive_nesting():
-    """A wrapped call inside another is charged to the inner category only, and the
-    categories together account for the measured wall time of the outer call."""
+    """A timed call inside another is charged to the inner category only, and the two
+    together account for the measured wall time of the outer call."""
+    import time
+
+    from bbt.engine import instrument
+
     clock = time.perf_counter
     spans = {}
 
@@ -155,21 +159,21 @@ def test_time_shares_exclusive_nesting():
         sum(range(50000))
         spans[key] = clock() - t0
 
-    ts = bench.TimeShares()
-    inner = ts._wrap("chance", lambda: busy("inner"))
-    outer = ts._wrap("propagation", lambda f: (busy("outer"), f()))
-    t0 = clock()
-    outer(inner)
-    wall = clock() - t0
-    sec = ts.seconds
-    assert ts.calls["propagation"] == 1 and ts.calls["chance"] == 1
+    outer = instrument.timed("propagation")(lambda f: (busy("outer"), f()))
+    inner = instrument.timed("chance")(lambda: busy("inner"))
+    outer(inner)                                   # off: nothing recorded, no error
+    prof = instrument.Profile()
+    with instrument.profiling(prof):
+        t0 = clock()
+        outer(inner)
+        wall = clock() - t0
+    assert instrument.active() is None
+    assert prof.calls["propagation"] == 1 and prof.calls["chance"] == 1
+    sec = prof.seconds
     assert sec["chance"] >= spans["inner"]
     assert spans["outer"] <= sec["propagation"] < spans["outer"] + 0.5 * spans["inner"]
     assert sec["chance"] + sec["propagation"] <= wall
     assert sec["chance"] + sec["propagation"] == pytest.approx(wall, rel=0.05, abs=2e-4)
-    snap = ts.snapshot(total=wall)
-    assert (snap["chance"], snap["propagation"]) == (sec["chance"], sec["propagation"])
-    assert 0 <= snap["bookkeeping"] <= 0.05 * wall + 2e-4
 
 
 def test_bench_bad_budgets():

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 
 __all__ = ["EdgeData", "BatchResult", "PathBeliefs", "propagate_batch", "propagate_reference"]
@@ -125,14 +126,20 @@ class Propagator:
         self.n = model.n
         self.ny = self.C.shape[0]
 
+    @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
         """Collision probabilities for the accept/reject decision (may be upper bounds where
         the evaluator can prove the estimate is below delta; see MonteCarloChance)."""
         return self.chance.probabilities(means, covs, clearance, decide=True)
 
     # ------------------------------------------------------------------------------------
+    @_instr.timed("propagation")
     def batch(self, P0: np.ndarray, Pt0: np.ndarray, edges: list[EdgeData]) -> BatchResult:
-        return propagate_batch(self, P0, Pt0, edges)
+        _instr.event("propagate", self, P0=P0, Pt0=Pt0, edges=edges)
+        res = propagate_batch(self, P0, Pt0, edges)
+        _instr.count("propagations", len(edges))
+        _instr.count("propagated_steps", res.steps)
+        return res
 
     def reference(self, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData) -> PathBeliefs:
         return propagate_reference(self, P0, Pt0, edge)

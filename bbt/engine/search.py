@@ -23,6 +23,7 @@ from bbt.base.termination import (
     Interrupted,
     TerminationCondition,
 )
+from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
 from bbt.engine.goal import goal_constraint
@@ -292,9 +293,11 @@ class BeliefPlanner:
             self.first_solution_propagations = sol.propagations
         self.best = sol
         self.trace.append((sol.time_s, sol.cost))
+        _instr.event("solution", self)
 
     def report(self) -> None:
         """Hand a progress snapshot to the ``progress`` callback (after each batch/sample)."""
+        _instr.event("report", self)
         if self.progress is not None:
             self.progress({
                 "elapsed_s": self.elapsed(), "samples": self.graph.samples,
@@ -337,12 +340,14 @@ class BeliefPlanner:
             return PlanResult.from_planner(self, note="the start belief violates the chance "
                                            f"constraint (P = {self.start_prob:.3g})")
         restore = self._catch_sigint()
+        _instr.event("start", self)
         try:
             self._run()
         except KeyboardInterrupt:
             self.interrupted = True
         finally:
             restore()
+            _instr.event("run_end", self)
         if self.interrupted:
             self.stop_reason = "interrupted"
         elif self.stop_reason is None:
