@@ -569,3 +569,34 @@ def test_compiled_recursion_generic_dimension_equals_numpy(monkeypatch, info_env
     p = Propagator(m, np.eye(2), MonteCarloChance(info_env, 0.05, samples=300, seed=0),
                    margin_sigma=1.0)
     _compiled_and_numpy(monkeypatch, p, P0, Pt0, edges)
+
+
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not installed")
+def test_kernel_backend_chosen_by_name_gives_the_same_plan():
+    """kernels.use("numpy") runs the NumPy twins (no function is replaced), with exactly
+    the decisions of the compiled kernels; an unknown backend is refused by name."""
+    from pathlib import Path
+
+    from bbt.api import plan
+    from bbt.apps.config import load_problem
+    from bbt.base.errors import ParameterError
+    from bbt.engine import kernels
+
+    problem, method = load_problem(Path(__file__).resolve().parents[1] / "experiments"
+                                   / "double_integrator_env1.toml")
+    assert kernels.selected() == "numba"
+    compiled = plan(problem, method, seed=3)
+    with kernels.use("numpy"):
+        assert kernels.selected() == "numpy"
+        assert kernels.pairwise_relations(np.zeros(1), np.eye(2)[None], np.eye(2)[None],
+                                          np.zeros(1), np.eye(2)[None], np.eye(2)[None],
+                                          0.0, 1e-10) is None
+        twin = plan(problem, method, seed=3)
+    assert kernels.selected() == "numba"
+    assert compiled and twin.best_cost == compiled.best_cost
+    assert twin.stats["propagations"] == compiled.stats["propagations"]
+    assert twin.stats["belief_nodes"] == compiled.stats["belief_nodes"]
+    with pytest.raises(ParameterError, match="unknown backend 'cuda'"):
+        with kernels.use("cuda"):
+            pass

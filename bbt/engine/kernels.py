@@ -1,4 +1,6 @@
-"""Compiled inner loops (Numba), each with a NumPy twin that is the reference.
+"""Compiled inner loops (Numba), each with a NumPy twin that is the reference, chosen by
+name: ``kernels.use("numpy")`` (a context manager) or ``BBT_NUMBA=0`` selects the NumPy
+twins, ``"numba"`` (the default when Numba is installed) the compiled kernels.
 
 The planner's hot loops are small fixed-size linear algebra and point tests repeated
 millions of times; NumPy spends most of that time in per-call overhead and temporaries.
@@ -10,12 +12,13 @@ Kernels are compiled on first use and cached on disk (``cache=True``).
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numpy as np
 
-__all__ = ["ENABLED", "box_clearance", "mc_tail_counts", "pairwise_relations",
-           "polylines_hit_boxes", "propagate_time_invariant", "warm_up"]
+__all__ = ["ENABLED", "BACKENDS", "box_clearance", "mc_tail_counts", "pairwise_relations",
+           "polylines_hit_boxes", "propagate_time_invariant", "selected", "use", "warm_up"]
 
 
 def _numba_wanted() -> bool:
@@ -31,6 +34,45 @@ try:  # pragma: no cover - exercised through ENABLED
 except ImportError:  # pragma: no cover - the NumPy path is tested with BBT_NUMBA=0 too
     numba = None
     ENABLED = False
+
+
+#: The kernel backends by name: the compiled kernels and their NumPy twins.
+BACKENDS = ("numba", "numpy")
+_selected = "numba" if ENABLED else "numpy"
+
+
+def selected() -> str:
+    """The kernel backend in use, ``"numba"`` or ``"numpy"``."""
+    return _selected
+
+
+@contextlib.contextmanager
+def use(name: str):
+    """Run a block with the kernel backend ``name`` (``"numba"`` needs Numba installed).
+
+    Every compiled kernel below returns ``None`` while ``"numpy"`` is selected, and its
+    caller then runs the NumPy twin, so both paths can be timed in one process (the
+    benchmarks) without replacing any function.
+    """
+    global _selected
+    if name not in BACKENDS:
+        from bbt.base.errors import ParameterError
+
+        raise ParameterError(f"kernels: unknown backend {name!r} (available: "
+                             f"{', '.join(BACKENDS)})")
+    if name == "numba" and not ENABLED:
+        from bbt.base.errors import ParameterError
+
+        raise ParameterError("kernels: numba is not available (not installed or BBT_NUMBA=0)")
+    previous, _selected = _selected, name
+    try:
+        yield
+    finally:
+        _selected = previous
+
+
+def _off() -> bool:
+    return _selected != "numba"
 
 
 def _njit(fn):
@@ -106,7 +148,7 @@ def _boxes(env) -> np.ndarray:
 def mc_tail_counts(env, mu, l11, l21, l22, start, limit, z0, z1):
     """Compiled Monte Carlo ``(hit counts, points tested)`` per step, or None when the kernel
     cannot serve ``env`` (Numba unavailable, or non-convex obstacles, which need shapely)."""
-    if _mc_tail_counts_jit is None or env._ncv_idx.size:
+    if _off() or _mc_tail_counts_jit is None or env._ncv_idx.size:
         return None
     geo = getattr(env, "_kernel_geometry", None)
     if geo is None:
@@ -282,7 +324,7 @@ _propagate_ti4_jit = _njit(_propagate_ti4)
 def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
                              A, Acl, GG, KRK):
     """Compiled recursion (see :func:`_propagate_ti`), or None without Numba."""
-    if _propagate_ti_jit is None:
+    if _off() or _propagate_ti_jit is None:
         return None
     N = P0.shape[0]
     use_margin = depth is not None
@@ -382,7 +424,7 @@ _pairwise_relations_jit = _njit(_pairwise_relations)
 def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None):
     """Compiled ``(b_dom_a, a_dom_b)`` for the pairs ``(ia[p], ib[p])`` (default: aligned
     stacks, ``ia = ib = arange``), or None without Numba."""
-    if _pairwise_relations_jit is None:
+    if _off() or _pairwise_relations_jit is None:
         return None
     if ia is None:
         ia = ib = np.arange(np.shape(c)[0])
@@ -426,7 +468,7 @@ _box_clearance_jit = _njit(_box_clearance)
 def box_clearance(env, points):
     """Compiled :meth:`Environment.clearance` for environments whose obstacles are all
     axis-aligned boxes, or None (Numba unavailable, or other obstacles)."""
-    if _box_clearance_jit is None or env._gen_idx.size or env._ncv_idx.size:
+    if _off() or _box_clearance_jit is None or env._gen_idx.size or env._ncv_idx.size:
         return None
     boxes = _boxes(env)
     return _box_clearance_jit(np.ascontiguousarray(points[:, 0]),
@@ -489,7 +531,7 @@ _segments_hit_boxes_jit = _njit(_segments_hit_boxes)
 
 def polylines_hit_boxes(env, P, starts, ends):
     """Compiled "does polyline i meet an obstacle" for box-only maps, or None."""
-    if _segments_hit_boxes_jit is None or env._gen_idx.size or env._ncv_idx.size:
+    if _off() or _segments_hit_boxes_jit is None or env._gen_idx.size or env._ncv_idx.size:
         return None
     return _segments_hit_boxes_jit(np.ascontiguousarray(P, dtype=float),
                                    np.asarray(starts, dtype=np.int64),

@@ -88,7 +88,6 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     m, P0, Pt0, edges = _edges(pairs, steps, seed)
     prop = Propagator(m, np.eye(2), _NoChance())
     compiled = _kernels.ENABLED
-    kernel = _kernels.propagate_time_invariant
     best_b = best_np = np.inf
     res_np = None
     for _ in range(repeats):
@@ -96,13 +95,10 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
         res = propagate_batch(prop, P0, Pt0, edges)
         best_b = min(best_b, time.perf_counter() - t)
         if compiled:   # the NumPy batched path on the same pairs
-            _kernels.propagate_time_invariant = lambda *a, **k: None
-            try:
+            with _kernels.use("numpy"):
                 t = time.perf_counter()
                 res_np = propagate_batch(prop, P0, Pt0, edges)
                 best_np = min(best_np, time.perf_counter() - t)
-            finally:
-                _kernels.propagate_time_invariant = kernel
     best_l = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
@@ -250,8 +246,7 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
 
     from bbt.engine import kernels as _kernels
 
-    compiled = _kernels.mc_tail_counts is not None and _kernels.ENABLED
-    kernel = _kernels.mc_tail_counts
+    compiled = _kernels.ENABLED
     t_dec, t_est, t_gb, t_np = [], [], [], []
     clock = time.perf_counter
     for _ in range(repeats):
@@ -259,13 +254,10 @@ def bench_chance(pairs: int = 1000, repeats: int = 5, seed: int = 0, config=None
         mc.probabilities(means, covs, clear, decide=True)
         t_dec.append(clock() - t)
         if compiled:   # the NumPy twin of the compiled kernel, same inputs
-            _kernels.mc_tail_counts = lambda *a, **k: None
-            try:
+            with _kernels.use("numpy"):
                 t = clock()
                 mc.probabilities(means, covs, clear, decide=True)
                 t_np.append(clock() - t)
-            finally:
-                _kernels.mc_tail_counts = kernel
         t = clock()
         mc.probabilities(means, covs, clear)
         t_est.append(clock() - t)
