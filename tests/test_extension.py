@@ -172,3 +172,29 @@ def test_plugin_docs_table_is_generated_from_the_registries(capsys):
     """docs/PLUGINS.md is exactly what `bbt plugins --markdown` prints now."""
     assert main(["plugins", "--markdown"]) == 0
     assert capsys.readouterr().out == (ROOT / "docs" / "PLUGINS.md").read_text()
+
+
+class Broken(BeliefPlanner):
+    """A planner with a bug (ValueError) or an input check (InputError) in its search."""
+
+    name = "broken"
+    params = (Param("kind", "str", "bug", "what goes wrong", choices=("bug", "input")),)
+
+    def _run(self) -> None:
+        from bbt.base.errors import InputError
+
+        if self.settings.kind == "bug":
+            raise ValueError("a bug deep inside")
+        raise InputError("planner.kind: this input cannot be planned")
+
+
+def test_cli_maps_only_the_error_root_to_exit_2(registered, capsys):
+    """A BBTError is bad input (exit 2, one line); a plain ValueError is a bug and is not
+    disguised as bad input."""
+    registered(PLANNERS, "broken", Broken)
+    assert main(["plan", str(ENV1), "--planner", "broken", "--set", 'planner.kind="input"',
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == "bbt: error: planner.kind: this input cannot be planned"
+    with pytest.raises(ValueError, match="a bug deep inside"):
+        main(["plan", str(ENV1), "--planner", "broken", "--quiet"])
