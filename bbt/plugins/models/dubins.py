@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bbt.engine.geometry import wrap_angle
+from bbt.plugins.models.nominal import check_nominal
 
 __all__ = ["DubinsModel", "wrap_angle"]
 
@@ -164,25 +165,10 @@ class DubinsModel:
         The error state's heading component is an angle difference (wrap it, see
         :meth:`state_error`).
         """
-        states = np.asarray(states, dtype=float)
-        controls = np.asarray(controls, dtype=float)
-        if controls.ndim == 1:
-            controls = controls[:, None]
-        if controls.ndim != 2 or controls.shape[1] != 1:
-            raise ValueError(f"controls must have shape (T, 1) or (T,), got {controls.shape}")
+        states, controls, h = check_nominal(states, controls, dts, 3, 1)
         T = controls.shape[0]
-        if states.ndim != 2 or states.shape[1] != 3 or states.shape[0] not in (T, T + 1):
-            raise ValueError(
-                f"states must have shape ({T}, 3) or ({T + 1}, 3) for {T} controls, "
-                f"got {states.shape}")
-        if dts is None:
+        if h is None:
             h = np.full(T, self.dt)
-        else:
-            h = np.asarray(dts, dtype=float)
-            if h.shape != (T,):
-                raise ValueError(f"dts must have shape ({T},), got {h.shape}")
-            if not np.all(np.isfinite(h)) or np.any(h < 0):
-                raise ValueError("dts must be finite and non-negative")
         if not np.all(np.isfinite(states[:T])):
             raise ValueError("states must be finite")
         theta = states[:T, 2]

@@ -55,6 +55,7 @@ import casadi as ca
 import numpy as np
 
 from bbt.engine.geometry import wrap_angle
+from bbt.plugins.models.nominal import check_nominal
 
 __all__ = ["ModelError", "SymbolicModel", "parse_expression", "FUNCTIONS"]
 
@@ -584,25 +585,9 @@ class SymbolicModel:
         A_seq : (T, n, n) array, B_seq : (T, n, m) array
         """
         n, m = self.n, self.m
-        states = np.asarray(states, dtype=float)
-        controls = np.asarray(controls, dtype=float)
-        if controls.ndim == 1 and m == 1:
-            controls = controls[:, None]
-        if controls.ndim != 2 or controls.shape[1] != m:
-            raise ValueError(f"controls must have shape (T, {m}), got {controls.shape}")
+        states, controls, h = check_nominal(states, controls, dts, n, m)
         T = controls.shape[0]
-        if states.ndim != 2 or states.shape[1] != n or states.shape[0] not in (T, T + 1):
-            raise ValueError(f"states must have shape ({T}, {n}) or ({T + 1}, {n}) for {T} "
-                             f"controls, got {states.shape}")
-        if dts is None:
-            h = self.dt
-        else:
-            h = np.asarray(dts, dtype=float)
-            if h.shape != (T,):
-                raise ValueError(f"dts must have shape ({T},), got {h.shape}")
-            if not np.all(np.isfinite(h)) or np.any(h < 0):
-                raise ValueError("dts must be finite and non-negative")
-            h = h[None, :]
+        h = self.dt if h is None else h[None, :]
         if T == 0:
             return np.zeros((0, n, n)), np.zeros((0, n, m))
         A, B = self.casadi_jac(states[:T].T, controls.T, h)
