@@ -264,7 +264,6 @@ class ConvexLinear:
         # u' R u = |L' u|^2 with R = L L'; for the row-stacked controls U, rows of U @ L.
         self._L = np.linalg.cholesky(self.R)
         self._programs: dict[int, _Program] = {}
-        self._gains_cache: dict[int, np.ndarray] = {}
         self.builds = 0
         self.solves = 0
 
@@ -482,17 +481,8 @@ class ConvexLinear:
                 "solver_failed", f"T={T}: {status}, state bounds violated by {excess:.3g}"
             )
         states[T] = x_b
-
-        gains = self._gains_cache.get(T)
-        if gains is None:
-            gains = np.broadcast_to(self.K, (T, self.m, n))
-            self._gains_cache[T] = gains
-        return Edge(
-            states=states,
-            controls=controls,
-            gains=gains,
-            cost=self.dt * energy + self.time_weight * T * self.dt,
-            info={"horizon": T, "solver_status": status, "energy": energy},
+        return self.closed_form._edge(
+            T, states, controls, energy, {"horizon": T, "solver_status": status, "energy": energy}
         )
 
     def __repr__(self) -> str:

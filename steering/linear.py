@@ -417,17 +417,23 @@ class ClosedFormLinear:
             )
         states[0] = x_a
         states[T] = x_b
+        return self._edge(T, states, controls, energy, {"horizon": T, "energy": energy})
 
+    def _edge(self, T: int, states: np.ndarray, controls: np.ndarray, energy: float,
+              info: dict) -> Edge:
+        """The :class:`Edge` of ``T`` steps: the steady-state gain ``K`` on every step (one
+        read-only array per horizon, cached) and cost ``dt * energy + time_weight * T * dt``.
+        Also used by :class:`steering.convex.ConvexLinear`, which has the same ``K``."""
         gains = self._gains_cache.get(T)
         if gains is None:
-            gains = np.broadcast_to(self.K, (T, m, n))
+            gains = np.broadcast_to(self.K, (T, self.m, self.n))
             self._gains_cache[T] = gains
         return Edge(
             states=states,
             controls=controls,
             gains=gains,
             cost=self.dt * energy + self.time_weight * T * self.dt,
-            info={"horizon": T, "energy": energy},
+            info=info,
         )
 
     def __repr__(self) -> str:

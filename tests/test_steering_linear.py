@@ -512,3 +512,19 @@ def test_connect_many_equals_connect():
     # bad input falls back to connect(), which reports it
     bad = st_.connect_many([(pairs[0][0], np.full(4, np.nan)), pairs[1]])
     assert not bad[0] and bad[0].reason == "non_finite" and bool(bad[1])
+
+
+def test_edge_builder_caches_read_only_gains_and_prices_the_edge(di):
+    """ClosedFormLinear._edge, also used by ConvexLinear: K on every step, cost formula."""
+    from steering.convex import ConvexLinear
+
+    cf = ClosedFormLinear(di, time_weight=2.0)
+    states, controls = np.zeros((6, 4)), np.zeros((5, 2))
+    e = cf._edge(5, states, controls, 3.0, {"horizon": 5})
+    assert e.gains.shape == (5, 2, 4) and not e.gains.flags.writeable
+    assert all(np.array_equal(g, cf.K) for g in e.gains)
+    assert e.cost == di.dt * 3.0 + 2.0 * 5 * di.dt and e.info == {"horizon": 5}
+    assert cf._edge(5, states, controls, 0.0, {}).gains is e.gains      # cached per horizon
+    cv = ConvexLinear(di, time_weight=2.0)
+    edge = cv.connect(np.zeros(4), np.array([1.0, 0.5, 0.0, 0.0]))
+    assert edge.gains is cv.closed_form._gains_cache[edge.steps]
