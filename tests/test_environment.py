@@ -313,6 +313,23 @@ def test_sensing_std_brute_force():
     np.testing.assert_allclose(env.sensing_std(pts), expect)
 
 
+def test_sensing_depth_is_measured_in_the_region_that_sets_the_noise():
+    """sensing_depth and sensing_std share one rule: the first smallest-noise region."""
+    regions = [(HEXAGON, 0.2), (L_SHAPE, 0.05), (box(0, 0, 9, 7), 0.5), (box(0, 0, 3, 3), 0.05)]
+    env = Environment(BOUNDS, regions=regions, default_noise_std=3.0)
+    pts = np.random.default_rng(11).uniform(-1, 11, size=(800, 2))
+    expect = []
+    for p in pts:
+        inside = [(s, i) for i, (g, s) in enumerate(regions) if Point(p).intersects(g)]
+        if not inside:
+            expect.append(0.0)
+            continue
+        _, i = min(inside)                     # smallest noise, then the first such region
+        expect.append(regions[i][0].exterior.distance(Point(p)))
+    np.testing.assert_allclose(env.sensing_depth(pts), expect, rtol=0, atol=1e-12)
+    assert env.sensing_depth(np.zeros((2, 3, 2))).shape == (2, 3)
+
+
 # ---------------------------------------------------------------------------- sampling
 def test_sample_free():
     env = _MIXED

@@ -472,10 +472,7 @@ class Environment:
         (...) float ndarray
         """
         p, shape = self._as_points(points)
-        std = np.full(p.shape[0], np.inf)
-        for geom, s in self.regions:
-            inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
-            std[inside] = np.minimum(std[inside], s)
+        std, _ = self._noise_regions(p)
         std[np.isinf(std)] = self.default_noise_std
         return std.reshape(shape)
 
@@ -488,16 +485,25 @@ class Environment:
         probability (see :mod:`bbt.engine.propagation`).
         """
         p, shape = self._as_points(points)
-        std = np.full(p.shape[0], np.inf)
+        _, which = self._noise_regions(p)
         depth = np.zeros(p.shape[0])
-        for geom, s in self.regions:
-            inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
-            better = inside & (s < std)
-            if better.any():
-                std[better] = s
-                depth[better] = shapely.distance(geom.exterior,
-                                                 shapely.points(p[better]))
+        for r, (geom, _) in enumerate(self.regions):
+            sel = which == r
+            if sel.any():
+                depth[sel] = shapely.distance(geom.exterior, shapely.points(p[sel]))
         return depth.reshape(shape)
+
+    def _noise_regions(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For (N, 2) points: the smallest ``noise_std`` among the regions containing each
+        (boundary included; ``inf`` where none does) and the index of the first region with
+        that noise (``-1`` where none)."""
+        std = np.full(p.shape[0], np.inf)
+        which = np.full(p.shape[0], -1)
+        for r, (geom, s) in enumerate(self.regions):
+            better = shapely.intersects_xy(geom, p[:, 0], p[:, 1]) & (s < std)
+            std[better] = s
+            which[better] = r
+        return std, which
 
     def sample_free(self, n: int, rng: np.random.Generator, max_rounds: int = 1000) -> np.ndarray:
         """``n`` points drawn uniformly from the free space (rejection sampling).
