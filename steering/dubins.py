@@ -180,71 +180,60 @@ def _as_config(q, name: str) -> np.ndarray:
 def _candidates(x1: float, y1: float, th0: float, th1: float):
     """All feasible words in the unit-radius frame with the start at the origin.
 
-    Yields ``(word, (a, b, c))`` with normalised segment lengths (angles for arcs).
+    Yields ``(word, (a, b, c))`` with normalised segment lengths (angles for arcs), in the
+    order LSL, LRL, RSR, RLR, LSR, RSL.  Each right-handed word is the mirror image of its
+    left-handed one: the same construction with every angle taken with the opposite sign.
     """
     s0, c0, s1, c1 = math.sin(th0), math.cos(th0), math.sin(th1), math.cos(th1)
     # turning-circle centres: left = p + (-sin, cos), right = p + (sin, -cos)
     l0x, l0y, r0x, r0y = -s0, c0, s0, -c0
     l1x, l1y, r1x, r1y = x1 - s1, y1 + c1, x1 + s1, y1 - c1
-
-    # LSL: outer tangent of the two left circles, heading psi
-    vx, vy = l1x - l0x, l1y - l0y
-    D = math.hypot(vx, vy)
-    psi = math.atan2(vy, vx)
-    seg = (_mod2pi(psi - th0), D, _mod2pi(th1 - psi))
-    if D < _CENTRE_EPS:  # (nearly) concentric: the tangent direction is arbitrary
-        alt = (0.0, D, _mod2pi(th1 - th0))
-        if alt[0] + alt[2] < seg[0] + seg[2]:
-            seg = alt
-    yield "LSL", seg
-    # LRL: middle (right) circle 2 from both left centres
-    if D <= 4.0 + _EXIST_EPS:
-        phi = math.atan2(vy, vx) if D > 0.0 else 0.0
-        g = math.acos(min(1.0, D / 4.0))
-        for sg in (g, -g):
-            a = phi + sg
-            mx, my = l0x + 2.0 * math.cos(a), l0y + 2.0 * math.sin(a)
-            h1 = a + _HALF_PI
-            h2 = math.atan2(my - l1y, mx - l1x) + _HALF_PI
-            yield "LRL", (_mod2pi(h1 - th0), _mod2pi(h1 - h2), _mod2pi(th1 - h2))
-
-    # RSR: outer tangent of the two right circles
-    vx, vy = r1x - r0x, r1y - r0y
-    D = math.hypot(vx, vy)
-    psi = math.atan2(vy, vx)
-    seg = (_mod2pi(th0 - psi), D, _mod2pi(psi - th1))
-    if D < _CENTRE_EPS:
-        alt = (0.0, D, _mod2pi(th0 - th1))
-        if alt[0] + alt[2] < seg[0] + seg[2]:
-            seg = alt
-    yield "RSR", seg
-    # RLR: middle (left) circle 2 from both right centres
-    if D <= 4.0 + _EXIST_EPS:
-        phi = math.atan2(vy, vx) if D > 0.0 else 0.0
-        g = math.acos(min(1.0, D / 4.0))
-        for sg in (g, -g):
-            a = phi + sg
-            mx, my = r0x + 2.0 * math.cos(a), r0y + 2.0 * math.sin(a)
-            h1 = a - _HALF_PI
-            h2 = math.atan2(my - r1y, mx - r1x) - _HALF_PI
-            yield "RLR", (_mod2pi(th0 - h1), _mod2pi(h2 - h1), _mod2pi(h2 - th1))
-
+    yield from _same_side(("LSL", "LRL"), 1.0, l0x, l0y, l1x, l1y, th0, th1)
+    yield from _same_side(("RSR", "RLR"), -1.0, r0x, r0y, r1x, r1y, th0, th1)
     # LSR: inner tangent from the start's left circle to the goal's right circle;
-    # centre offset in the tangent frame is (l, -2)
-    vx, vy = r1x - l0x, r1y - l0y
-    l2 = vx * vx + vy * vy - 4.0
-    if l2 >= -_EXIST_EPS:
-        ls = math.sqrt(max(l2, 0.0))
-        psi = math.atan2(vy, vx) + math.atan2(2.0, ls)
-        yield "LSR", (_mod2pi(psi - th0), ls, _mod2pi(psi - th1))
+    # centre offset in the tangent frame is (l, -2); RSL: right to left, offset (l, +2)
+    yield from _inner("LSR", 1.0, l0x, l0y, r1x, r1y, th0, th1)
+    yield from _inner("RSL", -1.0, r0x, r0y, l1x, l1y, th0, th1)
 
-    # RSL: start's right circle to the goal's left circle; offset (l, +2)
-    vx, vy = l1x - r0x, l1y - r0y
+
+def _same_side(words: tuple[str, str], sgn: float, ax: float, ay: float, bx: float, by: float,
+               th0: float, th1: float):
+    """The outer-tangent word (``LSL`` / ``RSR``) and the middle-circle words (``LRL`` /
+    ``RLR``) between the start's circle centred at ``(ax, ay)`` and the goal's at
+    ``(bx, by)``, both turning to the left (``sgn = 1``) or both to the right (``-1``)."""
+    straight, middle = words
+    vx, vy = bx - ax, by - ay
+    D = math.hypot(vx, vy)
+    psi = math.atan2(vy, vx)
+    seg = (_mod2pi(sgn * (psi - th0)), D, _mod2pi(sgn * (th1 - psi)))
+    if D < _CENTRE_EPS:  # (nearly) concentric: the tangent direction is arbitrary
+        alt = (0.0, D, _mod2pi(sgn * (th1 - th0)))
+        if alt[0] + alt[2] < seg[0] + seg[2]:
+            seg = alt
+    yield straight, seg
+    # middle circle (turning the other way) at distance 2 from both centres
+    if D <= 4.0 + _EXIST_EPS:
+        phi = math.atan2(vy, vx) if D > 0.0 else 0.0
+        g = math.acos(min(1.0, D / 4.0))
+        for sg in (g, -g):
+            a = phi + sg
+            mx, my = ax + 2.0 * math.cos(a), ay + 2.0 * math.sin(a)
+            h1 = a + sgn * _HALF_PI
+            h2 = math.atan2(my - by, mx - bx) + sgn * _HALF_PI
+            yield middle, (_mod2pi(sgn * (h1 - th0)), _mod2pi(sgn * (h1 - h2)),
+                           _mod2pi(sgn * (th1 - h2)))
+
+
+def _inner(word: str, sgn: float, ax: float, ay: float, bx: float, by: float, th0: float,
+           th1: float):
+    """The inner-tangent word (``LSR`` for ``sgn = 1``, ``RSL`` for ``-1``) from the start's
+    circle centred at ``(ax, ay)`` to the goal's at ``(bx, by)``, if the circles are apart."""
+    vx, vy = bx - ax, by - ay
     l2 = vx * vx + vy * vy - 4.0
     if l2 >= -_EXIST_EPS:
         ls = math.sqrt(max(l2, 0.0))
-        psi = math.atan2(vy, vx) - math.atan2(2.0, ls)
-        yield "RSL", (_mod2pi(th0 - psi), ls, _mod2pi(th1 - psi))
+        psi = math.atan2(vy, vx) + sgn * math.atan2(2.0, ls)
+        yield word, (_mod2pi(sgn * (psi - th0)), ls, _mod2pi(sgn * (psi - th1)))
 
 
 def dubins_path(q0, q1, turning_radius: float) -> DubinsPath:
