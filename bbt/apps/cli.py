@@ -432,23 +432,12 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = _parser()
     args = parser.parse_args(argv)
+    commands = {"plan": _run_plan, "demo": _run_demo, "simulate": _run_simulate,
+                "bench": _run_bench, "compare": _run_compare, "plugins": _run_plugins}
     try:
-        if args.command == "plan":
-            return _run_plan(args)
-        if args.command == "demo":
-            return _run_demo(args)
-        if args.command == "simulate":
-            return _run_simulate(args)
-        if args.command == "bench":
-            return _run_bench(args)
-        if args.command == "compare":
-            return _run_compare(args)
-        if args.command == "plugins":
-            return _run_plugins(args)
-    except BadInput as exc:
-        print(f"bbt: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except BBTError as exc:
+        if args.command in commands:
+            return commands[args.command](args)
+    except (BadInput, BBTError) as exc:
         print(f"bbt: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

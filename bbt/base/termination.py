@@ -51,6 +51,14 @@ class SearchProgress(Protocol):
     def cost_lower_bound(self) -> float | None: ...
 
 
+def _number(value, what: str, ok, rule: str) -> float:
+    """``value`` as a float if it is a real number satisfying ``ok``, else ParameterError."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (
+            math.isfinite(value) and ok(value)):
+        raise ParameterError(f"{what}: must be {rule}, got {value!r}")
+    return float(value)
+
+
 class TerminationCondition:
     """Base class: ``fired(progress)`` is the reason to stop now, or ``None``."""
 
@@ -97,11 +105,8 @@ class Timed(TerminationCondition):
     reason = "time_limit"
 
     def __init__(self, seconds: float) -> None:
-        if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not (
-                math.isfinite(seconds) and seconds > 0):
-            raise ParameterError(f"time_limit: must be a positive number of seconds, "
-                                 f"got {seconds!r}")
-        self.seconds = float(seconds)
+        self.seconds = _number(seconds, "time_limit", lambda v: v > 0,
+                               "a positive number of seconds")
 
     def fired(self, progress):
         return self.reason if progress.elapsed() >= self.seconds else None
@@ -150,10 +155,7 @@ class CostThreshold(TerminationCondition):
     reason = "cost_threshold"
 
     def __init__(self, cost: float) -> None:
-        if isinstance(cost, bool) or not isinstance(cost, int | float) or not math.isfinite(
-                cost):
-            raise ParameterError(f"cost threshold: must be a finite number, got {cost!r}")
-        self.cost = float(cost)
+        self.cost = _number(cost, "cost threshold", lambda v: True, "a finite number")
 
     def fired(self, progress):
         c = progress.best_cost
@@ -177,11 +179,8 @@ class CloseToOptimal(TerminationCondition):
     reason = "close_to_optimal"
 
     def __init__(self, rel_tol: float = 0.05) -> None:
-        if isinstance(rel_tol, bool) or not isinstance(rel_tol, int | float) or not (
-                math.isfinite(rel_tol) and rel_tol >= 0):
-            raise ParameterError(f"close_to_optimal: rel_tol must be a number >= 0, "
-                                 f"got {rel_tol!r}")
-        self.rel_tol = float(rel_tol)
+        self.rel_tol = _number(rel_tol, "close_to_optimal: rel_tol", lambda v: v >= 0,
+                               "a number >= 0")
 
     def fired(self, progress):
         c = progress.best_cost
