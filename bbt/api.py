@@ -49,10 +49,11 @@ def plan(problem, method: Method | None = None, *, planner: str | None = None, s
         raise ArgumentError(f"method must be a bbt.Method, got {type(method).__name__}")
     if planner is not None:
         method = method.replace(planner=planner)
-    if termination is None:
-        termination = method.termination(stop, time_limit, max_samples)
-    elif stop is not None or time_limit is not None or max_samples is not None:
+    if termination is not None and (stop is not None or time_limit is not None
+                                    or max_samples is not None):
         raise ArgumentError("give either termination or stop/time_limit/max_samples")
     pl = method.make_planner(problem, seed=seed, progress=progress,
                              **{**(planner_params or {}), **params})
+    if termination is None:
+        termination = pl.default_termination(stop, time_limit, max_samples)
     return pl.solve(termination)

@@ -50,7 +50,7 @@ def account(problem, pc, planner: str, seed: int, **overrides) -> dict:
     pc = pc.with_planner_params(**overrides)
     cls = PLANNERS.get(planner)
     pl = cls(problem, pc, seed=seed)
-    termination = pc.termination(stop="first", time_limit=60.0)
+    termination = pl.default_termination(stop="first", time_limit=60.0)
     repeats = [0]
     expand = pl.expand
 

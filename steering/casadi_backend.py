@@ -203,12 +203,14 @@ class CasadiSteering:
         Param("horizon", "int", None, "fixed steps per edge (alias T)", ge=1,
               derived="duration_per_unit, duration_per_radian"),
         Param("T", "int", None, "fixed steps per edge (alias of horizon)", ge=1),
-        Param("duration_per_unit", "float", 1.25, "seconds per unit of position distance "
-              "in the horizon rule", gt=0),
+        Param("duration_per_unit", "float", None, "seconds per unit of position distance "
+              "in the horizon rule (Python default 1.25)", gt=0,
+              derived="an edge across the near radius takes 20 steps"),
         Param("duration_per_radian", "float", 0.5, "seconds per radian of angle change in "
               "the horizon rule", ge=0),
         Param("min_steps", "int", 5, "shortest horizon", ge=1),
-        Param("max_steps", "int", 100, "longest horizon", ge=1),
+        Param("max_steps", "int", None, "longest horizon (Python default 100)", ge=1,
+              derived="3 x 20 steps"),
         Param("u_min", ("float", "vector"), None, "lower control bound (scalar or per input)"),
         Param("u_max", ("float", "vector"), None, "upper control bound (scalar or per input)"),
         Param("time_weight", "float", 0.0, "weight of the duration T*dt in the cost", ge=0),
@@ -220,6 +222,18 @@ class CasadiSteering:
         Param("gains", "str", "auto", "feedback: steady-state LQR, time-varying LQR, or auto "
               "(lqr for linear models)", choices=("auto", "lqr", "tvlqr")),
     )
+
+    @classmethod
+    def derive_defaults(cls, scale, context) -> dict:
+        """``duration_per_unit`` such that an edge across the near radius lasts
+        ``scale.steps_per_edge`` steps, and ``max_steps = 3 scale.steps_per_edge``."""
+        K = scale.steps_per_edge
+        out = {"max_steps": (3 * K, f"3 x {K} steps per edge")}
+        r = scale.near_radius
+        if r and r > 0:
+            out["duration_per_unit"] = (K * scale.dt / r, f"{K} steps of dt = {scale.dt:g} "
+                                                          f"across the near radius {r:.4g}")
+        return out
 
     def __init__(self, model, Q=None, R=None, horizon: int | None = None, T: int | None = None,
                  duration_per_unit: float = 1.25, duration_per_radian: float = 0.5,

@@ -200,14 +200,17 @@ class ConvexLinear:
     name = "cvxpy"
     capabilities = frozenset({Capability.LINEAR, Capability.TIME_INVARIANT_GAINS,
                               Capability.BOUNDS})
+    derive_defaults = ClosedFormLinear.derive_defaults   # the same horizon rule
     params = (
-        Param("time_weight", "float", 1.0, "weight of the duration T*dt in the edge cost "
-              "(nominal speed about sqrt(time_weight / R))", ge=0),
+        Param("time_weight", "float", None, "weight of the duration T*dt in the edge cost "
+              "(Python default 1.0)", ge=0,
+              derived="a rest-to-rest edge across the near radius takes 20 steps"),
         Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
               "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
         Param("min_steps", "int", None, "shortest horizon", ge=1,
               derived="the controllability index"),
-        Param("max_steps", "int", 100, "longest horizon", ge=1),
+        Param("max_steps", "int", None, "longest horizon (Python default 100)", ge=1,
+              derived="3 x 20 steps"),
         Param("u_min", ("float", "vector"), None, "lower control bound (scalar or per input)"),
         Param("u_max", ("float", "vector"), None, "upper control bound (scalar or per input)"),
         Param("x_min", ("float", "vector"), None, "lower state bound (scalar or per state)"),

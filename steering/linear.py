@@ -149,14 +149,52 @@ class ClosedFormLinear:
     capabilities = frozenset({Capability.LINEAR, Capability.EXACT,
                               Capability.TIME_INVARIANT_GAINS, Capability.BATCHED})
     params = (
-        Param("time_weight", "float", 1.0, "weight of the duration T*dt in the edge cost "
-              "(nominal speed about sqrt(time_weight / R))", ge=0),
+        Param("time_weight", "float", None, "weight of the duration T*dt in the edge cost "
+              "(Python default 1.0)", ge=0,
+              derived="a rest-to-rest edge across the near radius takes 20 steps"),
         Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
               "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
         Param("min_steps", "int", None, "shortest horizon", ge=1,
               derived="the controllability index"),
-        Param("max_steps", "int", 100, "longest horizon", ge=1),
+        Param("max_steps", "int", None, "longest horizon (Python default 100)", ge=1,
+              derived="3 x 20 steps"),
     )
+
+    @classmethod
+    def derive_defaults(cls, scale, context) -> dict:
+        """``time_weight`` such that the optimal rest-to-rest edge across the near radius
+        (along the first position axis) takes ``scale.steps_per_edge`` steps (bisection on the
+        closed form's own horizon rule; the optimal horizon falls as the weight grows), and
+        ``max_steps = 3 scale.steps_per_edge``."""
+        K = scale.steps_per_edge
+        out = {"max_steps": (3 * K, f"3 x {K} steps per edge")}
+        r = scale.near_radius
+        model = context["model"]
+        if not r or not r > 0:
+            return out
+        x_b = np.zeros(model.n)
+        x_b[model.position[0]] = r
+        zero = np.zeros(model.n)
+
+        def steps(log_w: float) -> int:
+            st = cls(model, R=context["R"], Q=context["Q"], time_weight=10.0 ** log_w,
+                     max_steps=3 * K)
+            e = st.connect(zero, x_b)
+            return e.steps if e else 3 * K
+
+        lo, hi = -8.0, 12.0
+        if steps(hi) > K or steps(lo) < K:
+            return out
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if steps(mid) > K:
+                lo = mid
+            else:
+                hi = mid
+        w = float(10.0 ** hi)
+        out["time_weight"] = (w, f"a rest-to-rest edge of the near radius {r:.4g} takes "
+                                 f"{K} steps of dt = {scale.dt:g}")
+        return out
 
     def __init__(
         self,

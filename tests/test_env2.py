@@ -72,7 +72,7 @@ def paper_sensing():
     from bbt.plugins.planners import BBT
 
     problem, pc = load_problem(ENV2, ["sensing.margin_sigma=0.0"])
-    return problem, BBT(problem, seed=0)
+    return problem, BBT(problem, pc, seed=0)
 
 
 @pytest.mark.parametrize("gx", GAPS_X)

@@ -75,6 +75,9 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--validate", type=_nonneg_int, default=0, metavar="RUNS",
                     help="closed-loop Monte-Carlo runs of the plan")
     pp.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    pp.add_argument("-v", "--verbose", action="store_true",
+                    help="print every setting the run used and where it came from (the "
+                         "file, a declared default, or derived from the problem)")
     pp.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                     help="progress line on stderr (default: when stderr is a terminal)")
 
@@ -208,6 +211,20 @@ def _summary(result, problem, sim=None) -> str:
     return "\n".join(lines)
 
 
+def _settings_text(result) -> str:
+    """The run's settings with their provenance, one per line."""
+    lines = ["  settings (source):"]
+    for key, info in result.settings.items():
+        value = info["value"]
+        if isinstance(value, float):
+            value = f"{value:.6g}"
+        src = info["source"]
+        if src == "derived":
+            src = f"derived: {info['rule']}"
+        lines.append(f"    {key} = {value}  ({src})")
+    return "\n".join(lines)
+
+
 def _run_plan(args) -> int:
     from bbt.api import plan
     from bbt.apps.config import apply_overrides, parse_toml, problem_from_dict
@@ -232,6 +249,10 @@ def _run_plan(args) -> int:
         sim = simulate_plan(result.path, problem, runs=args.validate, seed=args.seed)
     if not args.quiet:
         print(_summary(result, problem, sim))
+        if args.verbose:
+            print(_settings_text(result))
+    for w in result.warnings:
+        print(f"bbt: warning: {w}", file=sys.stderr)
     if args.json is not None:
         doc = result.to_dict()
         doc["problem"] = problem.name

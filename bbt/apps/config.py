@@ -151,7 +151,7 @@ class PlannerCfg(_Strict):
 
     model_config = ConfigDict(extra="allow", frozen=True)
     name: str = "bbt"
-    max_samples: Annotated[int, Field(ge=0)] | None = 1000
+    max_samples: Annotated[int, Field(ge=0)] | None = None
     time_limit: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     stop: Literal["first", "time", "exhaust"] = "first"
 

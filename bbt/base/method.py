@@ -48,7 +48,9 @@ class Method:
         identity.  They shape the feedback gains and the expected cost of the feedback
         term.
     stop, time_limit, max_samples
-        The default termination, see :func:`bbt.base.termination.from_stop`.
+        The default termination, see :func:`bbt.base.termination.from_stop`; an unset
+        ``max_samples`` is derived by the planner (none with a time limit, else
+        ``1000 d``, see :mod:`bbt.engine.defaults`).
     """
 
     planner: str = "bbt"
@@ -61,7 +63,7 @@ class Method:
     R: np.ndarray | None = None
     stop: str = "first"
     time_limit: float | None = None
-    max_samples: int | None = 1000
+    max_samples: int | None = None
 
     def __post_init__(self) -> None:
         for attr, reg in (("planner", PLANNERS), ("steering", STEERING), ("chance", CHANCE)):
@@ -76,7 +78,7 @@ class Method:
         if self.stop not in STOP_MODES:
             raise ParameterError(f"planner.stop: must be one of {' | '.join(STOP_MODES)}, "
                                  f"got {self.stop!r}")
-        self.termination()          # validates time_limit / max_samples against stop
+        self.termination(unlimited=True)    # validates stop / time_limit / max_samples
 
     def replace(self, **changes) -> Method:
         """A copy with ``changes`` (validated again)."""
@@ -94,11 +96,18 @@ class Method:
         return {k: v for k, v in self.planner_params.items() if k in names}
 
     def termination(self, stop: str | None = None, time_limit: float | None = None,
-                    max_samples: int | None = None) -> TerminationCondition:
-        """The default termination, with any of its three parts overridden."""
-        return from_stop(stop or self.stop,
-                         self.time_limit if time_limit is None else time_limit,
-                         self.max_samples if max_samples is None else max_samples)
+                    max_samples: int | None = None, *,
+                    unlimited: bool = False) -> TerminationCondition:
+        """The default termination, with any of its three parts overridden.
+
+        ``unlimited``: without a sample budget, ``stop = "exhaust"`` is allowed (the
+        planner supplies its derived budget, see :meth:`BeliefPlanner.default_termination`).
+        """
+        stop = stop or self.stop
+        samples = self.max_samples if max_samples is None else max_samples
+        if unlimited and samples is None and stop == "exhaust":
+            samples = 10 ** 12 if max_samples is None else max_samples
+        return from_stop(stop, self.time_limit if time_limit is None else time_limit, samples)
 
     # -- factories ---------------------------------------------------------------------------
     def weights(self, problem) -> tuple[np.ndarray, np.ndarray]:
@@ -112,24 +121,27 @@ class Method:
              else check_covariance("controller.R", self.R, m, definite=True))
         return Q, R
 
-    def make_steering(self, problem):
-        """The steering backend for ``problem``'s model, with this method's parameters
-        (:class:`SteeringError` for anything the backend refuses)."""
+    def make_steering(self, problem, **derived):
+        """The steering backend for ``problem``'s model, with this method's parameters and
+        the planner's ``derived`` ones (:class:`SteeringError` for anything the backend
+        refuses)."""
         from bbt.base.errors import BBTError, SteeringError
 
         Q, R = self.weights(problem)
         try:
             return STEERING.create(self.steering, context={"model": problem.model, "Q": Q,
-                                                           "R": R}, **self.steering_params)
+                                                           "R": R},
+                                   **{**derived, **self.steering_params})
         except SteeringError:
             raise
         except BBTError as exc:
             raise SteeringError(str(exc)) from None
 
-    def make_chance(self, problem):
-        """The chance-constraint evaluator for ``problem``'s environment and ``delta``."""
+    def make_chance(self, problem, **derived):
+        """The chance-constraint evaluator for ``problem``'s environment and ``delta``
+        (with the planner's ``derived`` parameters under the method's own)."""
         return CHANCE.get(self.chance)(problem.environment, problem.delta,
-                                       **self.chance_params)
+                                       **{**derived, **self.chance_params})
 
     def make_planner(self, problem, *, seed: int = 0, progress=None, **params):
         """The planner, set up for ``problem`` (``params`` override ``planner_params``)."""

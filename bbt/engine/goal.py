@@ -17,6 +17,7 @@ are propagated or compared, so cost-to-go heuristics stay admissible.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,10 +49,14 @@ def goal_constraint(problem, method) -> GoalConstraint:
                            "'gaussian_bound'")
     mc = CHANCE.validate("monte_carlo", {k: v for k, v in method.chance_params.items()
                                          if k in CHANCE.params("monte_carlo")})
+    samples = mc["samples"]
+    if samples is None:     # resolve the allowed shortfall 1 - probability ten times over
+        miss = 1.0 - goal.probability if goal.probability is not None else 0.1
+        samples = min(max(1000, math.ceil(10.0 / miss)), 200_000)
     return GoalConstraint(region=goal.region, probability=goal.probability,
                           max_cov=goal.max_cov,
                           method="gaussian_bound" if analytic else "monte_carlo",
-                          samples=mc["samples"], seed=mc["seed"],
+                          samples=samples, seed=mc["seed"],
                           position=tuple(problem.model.position))
 
 

@@ -6,7 +6,8 @@ it and every vertex within the RRG radius
 
     r(n) = min(gamma * (log n / n) ** (1 / d), max_radius),
 
-(``d`` the number of sampled dimensions, at most ``max_neighbors`` of the closest).  Belief
+(``d`` the number of sampled dimensions, at most ``max_neighbors`` of the closest, or
+``k_RRG(n) = ceil(e (1 + 1/d) log n)`` when that is unset).  Belief
 nodes at the vertices that gained an outgoing edge into ``x_rand`` are handed to the
 ``on_queue`` callback, as the algorithm adds them to ``Q_next``.
 
@@ -80,7 +81,7 @@ class Graph:
 
     def __init__(
         self, steering, environment, model, sampler: Sampler, *,
-        gamma: float = 10.0, max_radius: float = 3.0, max_neighbors: int = 20,
+        gamma: float = 10.0, max_radius: float = 3.0, max_neighbors: int | None = 20,
         metric_weights=None,
     ) -> None:
         self.steering = steering
@@ -90,7 +91,7 @@ class Graph:
         self.pos = list(model.position)
         self.gamma = float(gamma)
         self.max_radius = float(max_radius)
-        self.max_neighbors = int(max_neighbors)
+        self.max_neighbors = None if max_neighbors is None else int(max_neighbors)
         self.nn = NearestNeighbors(model.n, metric_weights,
                                    angles=getattr(model, "angle_indices", ()) or ())
         self.states: list[np.ndarray] = []
@@ -184,6 +185,14 @@ class Graph:
         self.out[a].append(ge.id)
         return ge.id
 
+    def neighbor_cap(self) -> int:
+        """``max_neighbors``, or ``k_RRG(n)`` of the current graph when it is unset."""
+        if self.max_neighbors is not None:
+            return self.max_neighbors
+        from bbt.engine.defaults import k_rrg
+
+        return k_rrg(len(self.states), max(self.sampler.dim, 1))
+
     def near_radius(self) -> float:
         n = max(len(self.states), 2)
         d = max(self.sampler.dim, 1)
@@ -202,7 +211,7 @@ class Graph:
         on_queue(v_nearest)
         radius = self.near_radius()
         near = [int(v) for v in self.nn.within(x_rand, radius) if v != v_nearest]
-        near = near[: max(self.max_neighbors - 1, 0)]
+        near = near[: max(self.neighbor_cap() - 1, 0)]
         v_new = self.add_vertex(x_rand)
         self.add_edge(v_nearest, v_new, e_nearest)
         pairs = [(x_rand, self.states[v_nearest])]

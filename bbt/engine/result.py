@@ -58,6 +58,8 @@ class PlanResult:
     note: str = ""
     interrupted: bool = False
     stop_reason: str | None = None
+    settings: dict = field(default_factory=dict)    # key -> {value, source[, rule]}
+    warnings: list = field(default_factory=list)
     planner_obj: object = field(default=None, repr=False)
 
     def __bool__(self) -> bool:
@@ -89,6 +91,8 @@ class PlanResult:
             best_cost=None if pl.best is None else float(pl.best.cost),
             trace=list(pl.trace), stats=stats, elapsed_s=pl.elapsed(), path=path, note=note,
             interrupted=pl.interrupted, stop_reason=pl.stop_reason, planner_obj=pl,
+            settings={k: dict(v) for k, v in pl.provenance.items()},
+            warnings=list(pl.warnings),
         )
 
     def to_dict(self) -> dict:
@@ -110,6 +114,8 @@ class PlanResult:
             "elapsed_s": self.elapsed_s,
             "interrupted": self.interrupted,
             "stop_reason": self.stop_reason,
+            "settings": _jsonable(self.settings),
+            "warnings": list(self.warnings),
             "trace": [[float(t), float(c)] for t, c in self.trace],
             "stats": self.stats,
             "path": None,
@@ -130,6 +136,18 @@ class PlanResult:
                 if len(p.noise_std) else False,
             }
         return d
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return x
 
 
 def build_path(pl, sol) -> PlanPath:

@@ -6,6 +6,7 @@ graph (RRG-D), propagation, chance constraints and the partial order are this on
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import threading
 import time
@@ -56,13 +57,14 @@ class RunStats:
 
 #: The engine's parameters, shared by every planner built on :class:`BeliefPlanner`.
 ENGINE_PARAMS = (
-    Param("gamma", "float", 10.0, "RRG radius constant: r = min(max_radius, "
-          "gamma (log n / n)^(1/d))", gt=0),
-    Param("max_radius", "float", 2.5, "cap of the RRG near radius (eta), in the sampling "
-          "metric's units", gt=0),
-    Param("max_neighbors", "int", 10, "cap on the number of near vertices connected", ge=1),
-    Param("epsilon", "float", 0.0, "relaxation of the partial order (0: the exact order "
-          "of Bry & Roy)", ge=0),
+    Param("gamma", "float", None, "RRG radius constant: r = min(max_radius, "
+          "gamma (log n / n)^(1/d))", gt=0, derived="1.5 gamma*_RRG of the free space"),
+    Param("max_radius", "float", None, "cap of the RRG near radius (eta), in the sampling "
+          "metric's units", gt=0, derived="0.2 x the sampling box's diagonal"),
+    Param("max_neighbors", "int", None, "cap on the number of near vertices connected",
+          ge=1, derived="k_RRG(n) = ceil(e (1 + 1/d) log n)"),
+    Param("epsilon", "float", None, "relaxation of the partial order, a covariance (0: the "
+          "exact order of Bry & Roy)", ge=0, derived="4e-3 x the covariance scale"),
     Param("order", "str", "partial", "dominance: partial order on (cost, P, P~), or cost "
           "only (ablation)", choices=("partial", "cost")),
     Param("metric_weights", "vector", None, "per-state weights of the nearest-neighbour "
@@ -115,7 +117,8 @@ class BeliefPlanner:
             raise ParameterError(f"seed: must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
         values = {**method.params_for(type(self)), **params}
-        self.settings = SimpleNamespace(**validate(declared(self), values, where="planner"))
+        self._given = {k for k, v in values.items() if v is not None}
+        self._declared = validate(declared(self), values, where="planner")
         self._steering_override = steering
         self._configured = False
         self.setup()
@@ -126,12 +129,14 @@ class BeliefPlanner:
         belief tree with its root, and the evaluators (idempotent)."""
         if self._configured:
             return
-        problem, s = self.problem, self.settings
+        problem, method = self.problem, self.method
         check_protocol(problem.model, Model, "the model")
         self.model = problem.model
         self.env = problem.environment
+        self._derive_settings()
+        s = self.settings
         self.steering = (self._steering_override if self._steering_override is not None
-                         else self.method.make_steering(problem))
+                         else method.make_steering(problem, **self._derived_steering))
         check_protocol(self.steering, SteeringBackend, "the steering backend")
         if Capability.LINEAR in self.steering.capabilities and not self.model.is_linear:
             raise InputError(f"steering backend {self.steering.name!r} supports linear "
@@ -139,7 +144,7 @@ class BeliefPlanner:
         if s.metric_weights is not None and len(s.metric_weights) != self.model.n:
             raise ParameterError(f"planner.metric_weights: expected {self.model.n} weights "
                                  f"(one per state), got {len(s.metric_weights)}")
-        self.chance = self.method.make_chance(problem)
+        self.chance = method.make_chance(problem, **self._derived_chance)
         self.goal_constraint = goal_constraint(problem, self.method)
         _, self.R = self.method.weights(problem)
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
@@ -171,6 +176,71 @@ class BeliefPlanner:
         self._t0 = time.perf_counter()
         self._configured = True
         self._setup_search()
+
+    def _derive_settings(self) -> None:
+        """Fill the parameters left unset from the problem's scale (:mod:`bbt.engine.
+        defaults`), and record where every value came from in :attr:`provenance`."""
+        from bbt.base.registry import CHANCE, STEERING
+        from bbt.engine import defaults
+
+        method = self.method
+        values = dict(self._declared)
+        self.scale = defaults.problem_scale(self.problem, values.get("metric_weights"))
+        derived = defaults.derive_planner(values, self.scale)
+        prov: dict[str, dict] = {}
+        for k, v in values.items():
+            if k in derived:
+                values[k] = derived[k][0]
+                prov[f"planner.{k}"] = {"value": values[k], "source": "derived",
+                                        "rule": derived[k][1]}
+            else:
+                prov[f"planner.{k}"] = {"value": v, "source": "file" if k in self._given
+                                        else "default"}
+        self.settings = SimpleNamespace(**values)
+        self.scale = dataclasses.replace(self.scale, near_radius=values["max_radius"])
+        Q, R = method.weights(self.problem)
+        context = {"model": self.model, "Q": Q, "R": R, "problem": self.problem}
+        self._derived_steering, self._derived_chance = {}, {}
+        self.warnings: list[str] = []
+        for table, reg, name, given, out in (
+                ("steering", STEERING, method.steering, method.steering_params,
+                 self._derived_steering),
+                ("chance", CHANCE, method.chance, method.chance_params, self._derived_chance)):
+            cls = reg.get(name)
+            if table == "steering" and self._steering_override is not None:
+                continue
+            for k, (v, rule) in defaults.derive_plugin(cls, given, self.scale,
+                                                       context).items():
+                out[k] = v
+                prov[f"{table}.{k}"] = {"value": v, "source": "derived", "rule": rule}
+            for k, p in reg.params(name).items():
+                if k in given:
+                    prov[f"{table}.{k}"] = {"value": given[k], "source": "file"}
+                elif f"{table}.{k}" not in prov:
+                    prov[f"{table}.{k}"] = {"value": p.default, "source": "default"}
+            check = getattr(cls, "check_settings", None)
+            if check is not None:
+                self.warnings += check({**given, **out}, self.scale)
+        self.provenance = prov
+
+    def default_termination(self, stop: str | None = None, time_limit: float | None = None,
+                            max_samples: int | None = None) -> TerminationCondition:
+        """The method's termination with the derived sample budget where none is set
+        (:func:`bbt.engine.defaults.default_max_samples`)."""
+        from bbt.engine import defaults
+
+        method = self.method
+        if max_samples is None and method.max_samples is None:
+            limit = time_limit if time_limit is not None else method.time_limit
+            max_samples, rule = defaults.default_max_samples(limit, self.scale)
+            self.provenance["planner.max_samples"] = {"value": max_samples,
+                                                      "source": "derived", "rule": rule}
+        else:
+            self.provenance["planner.max_samples"] = {
+                "value": max_samples if max_samples is not None else method.max_samples,
+                "source": "file"}
+        return method.termination(stop, time_limit, max_samples,
+                                  unlimited=max_samples is None)
 
     def _setup_search(self) -> None:
         """Subclass hook: build the planner's own search state (called by :meth:`setup`)."""
@@ -324,7 +394,7 @@ class BeliefPlanner:
         from bbt.engine.result import PlanResult
 
         if termination is None:
-            termination = self.method.termination()
+            termination = self.default_termination()
         elif not isinstance(termination, TerminationCondition):
             raise ArgumentError("termination must be a TerminationCondition (see "
                                 f"bbt.base.termination), got {type(termination).__name__}")

@@ -24,6 +24,8 @@ They are registered as the ``chance`` plugins ``monte_carlo`` and ``gaussian_bou
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.special import ndtr
 
@@ -131,10 +133,31 @@ class MonteCarloChance:
 
     name = "monte_carlo"
     params = (
-        Param("samples", "int", 1000, "Monte Carlo samples per step (resolves "
-              "probabilities down to about 1 / samples)", ge=1),
+        Param("samples", "int", None, "Monte Carlo samples per step (resolves "
+              "probabilities down to about 1 / samples; Python default 1000)", ge=1,
+              derived="max(1000, 10 / delta)"),
         Param("seed", "int", 0, "seed of the fixed (common random number) sample", ge=0),
     )
+
+    #: The most samples the derived default uses (beyond it, use the analytic bound).
+    MAX_DERIVED_SAMPLES = 200_000
+
+    @classmethod
+    def derive_defaults(cls, scale, context) -> dict:
+        """``samples = max(1000, ceil(10 / delta))``: about ten expected hits at the bound."""
+        n = min(max(1000, math.ceil(10.0 / scale.delta)), cls.MAX_DERIVED_SAMPLES)
+        return {"samples": (n, f"max(1000, 10 / delta) with delta = {scale.delta:g}")}
+
+    @classmethod
+    def check_settings(cls, values: dict, scale) -> list[str]:
+        """A warning when the sample count cannot resolve ``delta``."""
+        n = values.get("samples") or 1000
+        if n * scale.delta < 5:
+            return [f"chance.samples = {n} resolves probabilities down to about {1 / n:.2g}, "
+                    f"too coarse for delta = {scale.delta:g}: use at least "
+                    f"{math.ceil(10 / scale.delta)} samples, or chance.method = "
+                    "\"gaussian_bound\""]
+        return []
 
     def __init__(
         self, environment: Environment, delta: float, samples: int = 1000, seed: int = 0

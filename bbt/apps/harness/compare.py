@@ -390,7 +390,8 @@ def compare(config: str | Path, planners: Sequence[str] | str = ("bbt", "rrbt"),
         raise CompareError("--time-limit: required with stop 'time' (the default of "
                            "compare), or give planner.time_limit in the file")
     try:
-        pc.termination(stop=stop, time_limit=time_limit, max_samples=max_samples)
+        pc.termination(stop=stop, time_limit=time_limit, max_samples=max_samples,
+                       unlimited=True)
     except BBTError as exc:
         raise CompareError(str(exc)) from None
 

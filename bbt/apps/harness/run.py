@@ -21,7 +21,7 @@ def termination_for(request, method):
     from bbt.base.termination import FirstSolution, SampleBudget, Timed
 
     if getattr(request, "horizon", None) is None:
-        return method.termination(request.stop, request.time_limit, request.max_samples)
+        return None             # the planner's default with the request's parts
     cond = (Timed(request.horizon) & FirstSolution())
     time_limit = request.time_limit if request.time_limit is not None else method.time_limit
     if time_limit is not None:
@@ -50,9 +50,12 @@ def plan_one(request, spec, seed: int, *, profile=None, termination=None):
     problem, pc = load_problem(request.config, list(request.overrides or []))
     ctx = instrument.profiling(profile) if profile is not None else contextlib.nullcontext()
     with ctx:
-        result = plan(problem, pc, planner=spec.name, seed=int(seed),
-                      termination=termination or termination_for(request, pc),
-                      planner_params=dict(spec.params) if spec.params else None)
+        termination = termination or termination_for(request, pc)
+        parts = ({} if termination is not None else
+                 {"stop": request.stop, "time_limit": request.time_limit,
+                  "max_samples": request.max_samples})
+        result = plan(problem, pc, planner=spec.name, seed=int(seed), termination=termination,
+                      planner_params=dict(spec.params) if spec.params else None, **parts)
     return result, problem
 
 
