@@ -1,5 +1,5 @@
 """Command line: ``bbt plan``, ``bbt simulate``, ``bbt compare``, ``bbt bench``,
-``bbt plugins``, ``bbt demo`` (also ``python -m bbt``).
+``bbt plugins``, ``bbt check``, ``bbt demo`` (also ``python -m bbt``).
 
 The choices of ``--planner`` / ``--planners`` and the keys ``--set`` accepts come from the
 plugin registries (:mod:`bbt.base.registry`).  Exit codes: 0 solved, 1 no solution within
@@ -151,6 +151,15 @@ def _parser() -> argparse.ArgumentParser:
     pg.add_argument("kind", nargs="?", choices=["planner", "steering", "model", "chance"],
                     default=None, help="only this kind (default: all)")
     pg.add_argument("--markdown", action="store_true", help="a Markdown table (the docs)")
+
+    pk = sub.add_parser("check", help="validate a problem file, show the settings in effect "
+                        "and probe it (exit 0: nothing blocks planning, 2: something does)")
+    pk.add_argument("config", help="problem file (TOML)")
+    pk.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a problem-file key, e.g. --set chance.delta=0.1")
+    pk.add_argument("--plot", type=Path, default=None, metavar="FILE", help="draw the map")
+    pk.add_argument("--json", type=Path, default=None, metavar="FILE",
+                    help="write the findings and settings")
 
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
@@ -418,6 +427,18 @@ def _run_compare(args) -> int:
     return EXIT_SOLVED if res.any_solved else EXIT_NO_SOLUTION
 
 
+def _run_check(args) -> int:
+    from bbt.apps.check import check_file, format_report, plot_check
+
+    report = check_file(args.config, args.set)
+    print(format_report(report))
+    if args.json is not None:
+        _atomic_write(args.json, json.dumps(report.to_dict(), indent=1))
+    if args.plot is not None and report.problem is not None:
+        plot_check(report, args.plot)
+    return EXIT_BAD_INPUT if report.blocked else EXIT_SOLVED
+
+
 def _run_plugins(args) -> int:
     from bbt.apps.plugins_doc import plugins_markdown, plugins_text
 
@@ -433,7 +454,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     commands = {"plan": _run_plan, "demo": _run_demo, "simulate": _run_simulate,
-                "bench": _run_bench, "compare": _run_compare, "plugins": _run_plugins}
+                "bench": _run_bench, "compare": _run_compare, "plugins": _run_plugins,
+                "check": _run_check}
     try:
         if args.command in commands:
             return commands[args.command](args)
