@@ -525,10 +525,12 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
     cg = float(env.clearance(gp[None])[0])
     pgs = chance.probabilities(np.repeat(gp[None], len(seq), axis=0), covs[:, ix[0], ix[1]],
                                np.full(len(seq), cg))
-    i = int(np.argmin(pgs + 1e-12 * np.trace(covs, axis1=1, axis2=2)))
+    spread = np.array([_std(P[ix]) for P in covs])
+    i = int(np.lexsort((spread, pgs))[0])          # least collision, then least spread
     rep.best_cov = covs[i]
-    sb = _std(covs[i][ix])
-    when = ("steady state" if np.isinf(steps[i]) else
+    sb = float(spread[i])
+    steady = np.isinf(steps[-1]) and np.allclose(covs[i], covs[-1], rtol=1e-3, atol=0)
+    when = ("steady state" if steady else
             f"{int(steps[i])} step(s) after the start, the most favourable arrival")
     add(Finding("ok", "goal_best", f"goal belief at best (sensor noise_std {best_std:g}, "
                 f"{when}): position std {sb:.3g}"))
@@ -666,6 +668,13 @@ def plot_check(rep: CheckReport, filename) -> None:
     ix = np.ix_(pos, pos)
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     draw_environment(ax, env)
+    boxes = np.array([env.bounds[:, 0].tolist() + env.bounds[:, 1].tolist()]
+                     + [[g.bounds[0], g.bounds[1], g.bounds[2], g.bounds[3]]
+                        for g, _ in env.regions])
+    lo, hi = boxes[:, :2].min(axis=0), boxes[:, 2:].max(axis=0)
+    pad = 0.02 * (hi - lo)
+    ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])      # regions outside the bounds in view
+    ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
     for geom, std in env.regions:
         c = geom.representative_point()
         ax.text(c.x, c.y, f"noise std {std:g}", ha="center", va="center", fontsize=7,
