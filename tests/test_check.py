@@ -184,7 +184,8 @@ def test_plot_and_json(tmp_path, capsys):
     doc = json.loads(js.read_text())
     assert doc["blocked"] is False
     assert {f["code"] for f in doc["findings"]} >= {"start_chance", "path", "goal_chance"}
-    assert {s["source"] for s in doc["settings"]} == {"file", "default"}
+    sources = {s["source"].split(":")[0] for s in doc["settings"]}
+    assert sources == {"file", "default", "derived"}      # env1 leaves gamma to the problem
     assert len(doc["path"]) > 10
 
 
@@ -197,6 +198,9 @@ def test_effective_settings_sources():
     assert rows["steering.time_weight"] == (10.0, "file")
     assert rows["chance.delta"] == (0.01, "file")
     assert rows["sensing.margin_sigma"][1] == "default"
+    problem, method = load_problem(ENV1)
+    rows = {k: (v, s) for k, v, s in effective_settings(problem, method)}
+    assert rows["planner.gamma"][1].startswith("derived: 1.5 gamma*_RRG")
 
 
 def test_steady_state_matches_the_recursion():

@@ -105,8 +105,9 @@ def _jsonable(v):
 def effective_settings(problem, method, document: dict | None = None
                        ) -> list[tuple[str, Any, str]]:
     """The planner, steering and chance settings in effect, as ``(key, value, source)``
-    with ``source`` ``"file"`` (set in the problem file or by ``--set``) or ``"default"``
-    (the declared default of the registered plugin, or the Method's).
+    with ``source`` ``"file"`` (set in the problem file or by ``--set``), ``"default"``
+    (the declared default of the registered plugin, or the Method's) or ``"derived: rule"``
+    (computed from the problem by the planner, :mod:`bbt.engine.defaults`).
 
     ``document`` (the parsed problem file) decides the source of the keys a Method does
     not record as given (``planner.name``, ``planner.stop``, ...); without it a value equal
@@ -127,9 +128,21 @@ def effective_settings(problem, method, document: dict | None = None
             given = not _same(value, default)
         out.append((key, value, "file" if given else "default"))
 
+    from bbt.base.errors import BBTError
+
+    try:     # the planner derives the unset values from the problem (bbt.engine.defaults)
+        planner = PLANNERS.get(method.planner)(problem, method, seed=0)
+        planner.default_termination()
+        prov = planner.provenance
+    except BBTError:
+        prov = None
+
     def plugin(table: str, params: dict, given: dict) -> None:
         for name, p in params.items():
-            if name in given:
+            info = (prov or {}).get(f"{table}.{name}")
+            if info is not None and info["source"] == "derived":
+                out.append((f"{table}.{name}", info["value"], f"derived: {info['rule']}"))
+            elif name in given:
                 out.append((f"{table}.{name}", given[name], "file"))
             else:
                 out.append((f"{table}.{name}", p.default, "default"))
@@ -138,7 +151,11 @@ def effective_settings(problem, method, document: dict | None = None
     plugin("planner", PLANNERS.params(method.planner), method.planner_params)
     fixed("planner.stop", method.stop, base.stop)
     fixed("planner.time_limit", method.time_limit, base.time_limit)
-    fixed("planner.max_samples", method.max_samples, base.max_samples)
+    info = (prov or {}).get("planner.max_samples")
+    if info is not None and info["source"] == "derived":
+        out.append(("planner.max_samples", info["value"], f"derived: {info['rule']}"))
+    else:
+        fixed("planner.max_samples", method.max_samples, base.max_samples)
     fixed("steering.backend", method.steering, base.steering)
     plugin("steering", STEERING.params(method.steering), method.steering_params)
     out.append(("chance.delta", problem.delta, "file"))
@@ -632,7 +649,8 @@ def format_report(rep: CheckReport) -> str:
     if rep.problem is not None:
         lines.append(f"{rep.config}: {rep.problem.name}")
     if rep.settings:
-        lines.append("settings (source: file = the file or --set, default = declared):")
+        lines.append("settings (source: file = the file or --set, default = declared, "
+                     "derived = from the problem):")
         rows = []
         for k, v, s in rep.settings:
             shown = _show(v)
