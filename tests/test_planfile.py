@@ -68,7 +68,24 @@ def test_simulate_command(saved, tmp_path, capsys):
     assert d["position_cov_rel_error_max"] < 0.1     # prediction matches the closed loop
     assert len(d["per_step"]["collision_rate"]) == len(d["per_step"]["position_cov_rel_error"])
     assert fig.stat().st_size > 20_000
-    assert "per-step collision rate" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "per-step collision rate" in text and "Clopper-Pearson" in text
+    assert d["chance_verdict"] == "consistent" and "VIOLATED" not in text
+    assert d["ci"][0] <= d["collision_rate_max_step"] <= d["ci"][1] and d["delta"] == delta
+
+
+def test_simulate_violated_exits_3(saved, tmp_path, capsys):
+    """The same plan against a bound far below its collision rate: exit 3 and VIOLATED."""
+    d = json.loads(saved.read_text())
+    d["problem"]["chance"]["delta"] = 1e-4
+    f = tmp_path / "strict.json"
+    f.write_text(json.dumps(d))
+    out = tmp_path / "s.json"
+    assert main(["simulate", str(f), "--runs", "3000", "--json", str(out)]) == 3
+    assert "VIOLATED: chance constraint" in capsys.readouterr().out
+    v = json.loads(out.read_text())
+    assert v["chance_verdict"] == "violated" and v["verdict"] == "violated"
+    assert v["ci"][0] > 1e-4
 
 
 @pytest.mark.parametrize("mutate,expect", [

@@ -8,6 +8,8 @@ and the exact Gaussian probability of the half-plane.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.stats import norm
@@ -17,7 +19,7 @@ from bbt.base.problem import Goal, Problem
 from bbt.engine.environment import Environment, box
 from bbt.engine.propagation import EdgeData, Propagator
 from bbt.engine.result import PlanPath
-from bbt.engine.simulate import simulate_plan
+from bbt.engine.simulate import clopper_pearson, simulate_plan
 from bbt.plugins.models.linear import double_integrator
 
 BOUNDS = [[-10.0, 20.0], [-10.0, 10.0]]
@@ -111,8 +113,12 @@ def test_obstacle_free_covariances_match_prediction(free_case):
     assert sim.collision_rate_max_step == 0.0
     assert sim.collision_rate_any == 0.0
     assert not sim.collided.any()
-    assert sim.summary() == {"runs": RUNS, "collision_rate_max_step": 0.0,
-                             "collision_rate_any": 0.0}
+    summary = sim.summary()
+    assert {k: summary[k] for k in ("runs", "collision_rate_max_step",
+                                    "collision_rate_any")} == {
+        "runs": RUNS, "collision_rate_max_step": 0.0, "collision_rate_any": 0.0}
+    assert summary["chance_verdict"] == "consistent" and summary["ci"][0] == 0.0
+    assert summary["goal_rate"] is None and summary["goal_verdict"] is None
 
 
 def test_wall_collision_rate_matches_predicted_probability(wall_case):
@@ -166,3 +172,83 @@ def test_bad_arguments(free_case):
         simulate_plan(path, problem, runs=0)
     with pytest.raises(ValueError):
         simulate_plan(path, problem, runs=10, noise_at="sometimes")
+
+
+# -- validation: intervals and verdicts against exact probabilities ------------------------
+def test_clopper_pearson_exact_coverage():
+    """The interval's coverage is at least its confidence for every p (exact, by summing the
+    binomial probabilities of the counts whose interval covers p)."""
+    from scipy.stats import binom
+
+    n = 60
+    cis = [clopper_pearson(k, n) for k in range(n + 1)]
+    for p in np.linspace(0.001, 0.999, 97):
+        cover = sum(binom.pmf(k, n, p) for k, (lo, hi) in enumerate(cis) if lo <= p <= hi)
+        assert cover >= 0.95 - 1e-9
+    assert cis[0][0] == 0.0 and cis[n][1] == 1.0
+
+
+def test_chance_verdict_against_exact_probability(wall_case):
+    problem, path = wall_case
+    sim = simulate_plan(path, problem, runs=RUNS, seed=4, noise_at="nominal")
+    exact = norm.cdf(-WALL_GAP / np.sqrt(path.P[:, 1, 1]))
+    v = sim.validation()
+    lo, hi = v["ci"]
+    k = v["worst_step"]
+    # the worst step's (Bonferroni) interval covers that step's exact probability
+    assert lo <= exact[k] <= hi
+    assert lo <= exact.max() <= hi
+    assert v["delta"] == problem.delta == 0.2 and v["chance_verdict"] == "consistent"
+    # delta below the true worst probability: violated; above it: consistent
+    assert exact.max() > 0.03
+    for delta, verdict in ((0.7 * exact.max(), "violated"), (1.3 * exact.max(), "consistent"),
+                           (exact.max(), "consistent")):
+        strict = dataclasses.replace(problem, delta=delta)
+        w = simulate_plan(path, strict, runs=RUNS, seed=4, noise_at="nominal").validation()
+        assert (w["chance_verdict"], w["verdict"]) == (verdict, verdict), delta
+    assert sim.lines()[-1].startswith("per-step collision rate max")
+    low = dataclasses.replace(sim, delta=0.5 * exact.max())
+    assert low.violated and low.lines()[-1].startswith("VIOLATED: chance constraint")
+
+
+def _goal_problem(problem, path, probability, max_cov=None, half_width=None):
+    """``problem`` with the goal region ``|x - x_goal| <= a`` (a strip: the y extent is 100
+    standard deviations), whose exact probability is ``2 Phi(a / sd_x) - 1``."""
+    sd = float(np.sqrt(path.P[-1][0, 0]))
+    a = sd if half_width is None else half_width
+    region = box(XG[0] - a, -50.0, XG[0] + a, 50.0)
+    goal = Goal(XG, region=region, probability=probability, max_cov=max_cov)
+    return dataclasses.replace(problem, goal=goal), 2 * norm.cdf(a / sd) - 1
+
+
+def test_goal_rate_against_exact_probability(free_case):
+    problem, path = free_case
+    strict, exact = _goal_problem(problem, path, 0.9)
+    assert abs(exact - 0.6827) < 1e-3
+    sim = simulate_plan(path, strict, runs=RUNS, seed=8, noise_at="nominal")
+    v = sim.validation()
+    lo, hi = v["goal_ci"]
+    assert lo <= exact <= hi and hi - lo < 0.02
+    assert abs(v["goal_rate"] - exact) < 5 * np.sqrt(exact * (1 - exact) / RUNS)
+    assert v["goal_probability"] == 0.9 and v["goal_verdict"] == "violated"
+    assert v["verdict"] == "violated" and v["chance_verdict"] == "consistent"
+    assert "VIOLATED: goal probability" in sim.lines()[-1]
+    easy, _ = _goal_problem(problem, path, exact - 0.02)
+    w = simulate_plan(path, easy, runs=RUNS, seed=8, noise_at="nominal").validation()
+    assert w["goal_verdict"] == "consistent" and w["verdict"] == "consistent"
+    # the goal rate is measured on the final position only
+    assert np.array_equal(sim.goal_inside,
+                          np.abs(sim.states[:, -1, 0] - XG[0]) <= np.sqrt(path.P[-1][0, 0]))
+
+
+def test_final_covariance_against_max_cov(free_case):
+    problem, path = free_case
+    PN = path.P[-1]
+    for scale, verdict in ((1.25, "consistent"), (0.8, "violated")):
+        strict, _ = _goal_problem(problem, path, 0.5, max_cov=scale * PN, half_width=10.0)
+        v = simulate_plan(path, strict, runs=RUNS, seed=9, noise_at="nominal").validation()
+        lo, hi = v["final_cov_ratio_ci"]
+        assert lo <= v["final_cov_ratio"] <= hi
+        # the true ratio is 1 / scale; the largest empirical one is biased slightly upward
+        assert 1 / scale - 0.01 < v["final_cov_ratio"] < 1 / scale + 0.1
+        assert v["max_cov_verdict"] == verdict and v["verdict"] == verdict

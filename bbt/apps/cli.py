@@ -4,7 +4,9 @@
 The choices of ``--planner`` / ``--planners`` and the keys ``--set`` accepts come from the
 plugin registries (:mod:`bbt.base.registry`).  Exit codes: 0 solved, 1 no solution within
 the budget, 2 bad input -- any :class:`bbt.base.errors.BBTError` -- with one line on stderr
-naming the file and the field, and no traceback.
+naming the file and the field, and no traceback; 3 the plan was validated in closed loop
+(``bbt plan --validate``, ``bbt simulate``) and a verdict is ``violated`` (see
+:mod:`bbt.engine.simulate`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from bbt.apps.files import atomic_write as _atomic_write
 
 __all__ = ["main"]
 
-EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_SOLVED, EXIT_NO_SOLUTION, EXIT_BAD_INPUT, EXIT_VIOLATED = 0, 1, 2, 3
 
 
 class BadInput(Exception):
@@ -202,9 +204,9 @@ def _summary(result, problem, sim=None) -> str:
                  f"{s['belief_nodes']} belief nodes, {s['propagations']} propagations, "
                  f"{s['pruned']} pruned, {result.elapsed_s:.2f} s")
     if sim is not None:
-        lines.append(f"  validation: {sim.runs} runs, per-step collision rate max "
-                     f"{sim.collision_rate_max_step:.3f}, any collision "
+        lines.append(f"  validation: {sim.runs} runs, runs that ever collide "
                      f"{sim.collision_rate_any:.3f}")
+        lines.extend(f"    {line}" for line in sim.lines())
     return "\n".join(lines)
 
 
@@ -253,6 +255,8 @@ def _run_plan(args) -> int:
             save_plan(args.save, result, document, source=str(args.config))
     if result.interrupted:
         print("bbt: interrupted; results are those found so far", file=sys.stderr)
+    if sim is not None and sim.violated:
+        return EXIT_VIOLATED
     return EXIT_SOLVED if result else EXIT_NO_SOLUTION
 
 
@@ -272,12 +276,13 @@ def _run_simulate(args) -> int:
     print(f"{args.plan}: {problem.name}, {doc['planner'].upper()} seed {doc['seed']}, "
           f"{len(path.controls)} steps, {sim.runs} runs (sensing noise at the "
           f"{args.noise_at} position)")
-    print(f"  per-step collision rate max {sim.collision_rate_max_step:.4f} "
-          f"(predicted max {path.max_collision_probability:.4f}, delta {problem.delta}); "
+    print(f"  predicted max collision probability {path.max_collision_probability:.4f}; "
           f"runs that ever collide {sim.collision_rate_any:.4f}")
     print(f"  position covariance, empirical vs predicted: max relative error "
           f"{report['position_cov_rel_error_max']:.3f}, final "
           f"{report['position_cov_rel_error_final']:.3f}")
+    for line in sim.lines():
+        print(f"  {line}")
     if args.json is not None:
         write_doc = {"plan": str(args.plan), **report}
         _atomic_write(args.json, json.dumps(write_doc, indent=1))
@@ -286,7 +291,7 @@ def _run_simulate(args) -> int:
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         plot_simulation(path, problem, sim, args.plot)
-    return EXIT_SOLVED
+    return EXIT_VIOLATED if sim.violated else EXIT_SOLVED
 
 
 def _run_bench(args) -> int:

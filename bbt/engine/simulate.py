@@ -15,6 +15,29 @@ Each run draws a true initial state ``x_0 ~ N(x0, P0)`` (split into the estimate
 
 and records whether the true position is in collision.  The per-step collision rate is the
 quantity the chance constraint bounds.
+
+Validation (:meth:`SimulationResult.validation`, also in ``summary()``): every rate gets a
+two-sided **Clopper-Pearson** (exact binomial) interval from ``scipy.stats.beta``.
+
+* *Chance constraint.*  The worst step's rate is the maximum of ``N + 1`` estimates, so it
+  is biased upward (with 100 steps all at exactly ``delta``, one of them lands well above
+  ``delta`` by chance).  Its interval is therefore a **Bonferroni** one: each step's
+  interval at confidence ``1 - alpha / (N + 1)``, so that all of them hold together with
+  confidence ``1 - alpha`` (default ``alpha = 0.05``).  The verdict is ``violated`` when the
+  lower bound of the worst step exceeds ``delta`` (then some step exceeds ``delta`` with
+  family-wise error at most ``alpha / 2``), else ``consistent``.  Bonferroni ignores the
+  strong correlation between neighbouring steps, so it is conservative: a ``consistent``
+  verdict is not a proof that the constraint holds.  Step 0 (the start distribution, which
+  the planner cannot change) is included.
+* *Goal region.*  ``goal_rate`` is the fraction of runs whose final true position is in
+  ``goal.region`` (boundary included, as in :mod:`bbt.engine.goal`), with a plain interval
+  at ``1 - alpha``; ``violated`` when its upper bound is below ``goal.probability``.
+* *Final covariance.*  With ``goal.max_cov``, ``final_cov_ratio`` is the largest
+  generalised eigenvalue ``lambda`` of the empirical final covariance ``S_N`` (of
+  ``x_N - x_bar_N``) against ``max_cov`` (``<= 1`` means ``S_N <= max_cov``); its interval
+  is the chi-square one of a Gaussian variance along the eigenvector
+  (``(runs - 1) v'S_N v / v'P v ~ chi2(runs - 1)``, a direction chosen from the data, so
+  again biased upward); ``violated`` when the lower bound exceeds 1.
 """
 
 from __future__ import annotations
@@ -22,10 +45,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import beta, chi2
 
 from bbt.engine.geometry import wrap_angle
 
-__all__ = ["SimulationResult", "simulate_plan"]
+__all__ = ["SimulationResult", "simulate_plan", "clopper_pearson", "ALPHA"]
+
+ALPHA = 0.05          # 1 - confidence of every interval (family-wise for the steps)
+
+
+def clopper_pearson(k: int, n: int, alpha: float = ALPHA) -> tuple[float, float]:
+    """Two-sided exact binomial interval for ``k`` successes in ``n`` trials, confidence
+    ``1 - alpha`` (each tail ``alpha / 2``)."""
+    k, n = int(k), int(n)
+    lo = float(beta.ppf(alpha / 2, k, n - k + 1)) if k > 0 else 0.0
+    hi = float(beta.ppf(1 - alpha / 2, k + 1, n - k)) if k < n else 1.0
+    return lo, hi
 
 
 @dataclass
@@ -36,6 +71,11 @@ class SimulationResult:
     collision_rate_per_step: np.ndarray   # (N+1,)
     empirical_cov: np.ndarray     # (N+1, n, n) covariance of x_k - x_bar_k over runs
     empirical_est_err_cov: np.ndarray     # (N+1, n, n) covariance of the estimation error
+    delta: float | None = None            # the problem's chance-constraint bound
+    goal_inside: np.ndarray | None = None  # (runs,) bool: final position in goal.region
+    goal_probability: float | None = None
+    goal_max_cov: np.ndarray | None = None
+    alpha: float = ALPHA
 
     @property
     def collision_rate_max_step(self) -> float:
@@ -45,9 +85,77 @@ class SimulationResult:
     def collision_rate_any(self) -> float:
         return float(self.collided.any(axis=1).mean())
 
+    @property
+    def goal_rate(self) -> float | None:
+        return None if self.goal_inside is None else float(self.goal_inside.mean())
+
+    def validation(self) -> dict:
+        """Intervals and verdicts of the chance constraint and the goal conditions (see
+        the module docstring); ``verdict`` is ``violated`` if any of them is."""
+        a = self.alpha
+        steps = len(self.collision_rate_per_step)
+        counts = self.collided.sum(axis=0)
+        worst = int(np.argmax(counts))
+        out: dict = {"interval": "clopper-pearson", "confidence": 1 - a,
+                     "correction": f"bonferroni over {steps} steps",
+                     "collision_rate_max_step": self.collision_rate_max_step,
+                     "worst_step": worst,
+                     "ci": list(clopper_pearson(counts[worst], self.runs, a / steps)),
+                     "delta": self.delta, "chance_verdict": None}
+        if self.delta is not None:
+            out["chance_verdict"] = "violated" if out["ci"][0] > self.delta else "consistent"
+        out.update(goal_rate=None, goal_ci=None, goal_probability=self.goal_probability,
+                   goal_verdict=None)
+        if self.goal_inside is not None:
+            out["goal_rate"] = self.goal_rate
+            out["goal_ci"] = list(clopper_pearson(self.goal_inside.sum(), self.runs, a))
+            if self.goal_probability is not None:
+                out["goal_verdict"] = ("violated" if out["goal_ci"][1] < self.goal_probability
+                                       else "consistent")
+        out.update(final_cov_ratio=None, final_cov_ratio_ci=None, max_cov_verdict=None)
+        if self.goal_max_cov is not None:
+            lam, ci = _cov_ratio(self.empirical_cov[-1], self.goal_max_cov, self.runs, a)
+            out.update(final_cov_ratio=lam, final_cov_ratio_ci=ci,
+                       max_cov_verdict="violated" if ci[0] > 1.0 else "consistent")
+        verdicts = [out[k] for k in ("chance_verdict", "goal_verdict", "max_cov_verdict")]
+        out["verdict"] = ("violated" if "violated" in verdicts else
+                          "consistent" if any(verdicts) else None)
+        return out
+
+    @property
+    def violated(self) -> bool:
+        return self.validation()["verdict"] == "violated"
+
     def summary(self) -> dict:
         return {"runs": self.runs, "collision_rate_max_step": self.collision_rate_max_step,
-                "collision_rate_any": self.collision_rate_any}
+                "collision_rate_any": self.collision_rate_any, **self.validation()}
+
+    def lines(self) -> list[str]:
+        """The validation as text lines (for the command line)."""
+        v = self.validation()
+        lo, hi = v["ci"]
+        conf = f"{100 * v['confidence']:.0f}%"
+        out = [f"per-step collision rate max {v['collision_rate_max_step']:.4f} at step "
+               f"{v['worst_step']} ({conf} CI [{lo:.4f}, {hi:.4f}], Clopper-Pearson, "
+               f"{v['correction']}), delta {v['delta']}: {v['chance_verdict']}"]
+        if v["goal_rate"] is not None:
+            lo, hi = v["goal_ci"]
+            req = ("" if v["goal_probability"] is None else
+                   f", required {v['goal_probability']}: {v['goal_verdict']}")
+            out.append(f"goal-region rate {v['goal_rate']:.4f} ({conf} CI [{lo:.4f}, "
+                       f"{hi:.4f}]){req}")
+        if v["final_cov_ratio"] is not None:
+            lo, hi = v["final_cov_ratio_ci"]
+            out.append(f"final covariance / goal.max_cov: largest ratio "
+                       f"{v['final_cov_ratio']:.3f} ({conf} CI [{lo:.3f}, {hi:.3f}]; <= 1 "
+                       f"meets the bound): {v['max_cov_verdict']}")
+        if v["verdict"] == "violated":
+            which = [name for key, name in (("chance_verdict", "chance constraint"),
+                                            ("goal_verdict", "goal probability"),
+                                            ("max_cov_verdict", "goal covariance"))
+                     if v[key] == "violated"]
+            out.append(f"VIOLATED: {', '.join(which)} (exit code 3)")
+        return out
 
     def report(self, path, position=(0, 1)) -> dict:
         """Summary plus per-step predicted versus empirical covariances and collision rates.
@@ -73,6 +181,27 @@ class SimulationResult:
                 "position_cov_rel_error": rel.tolist(),
             },
         }
+
+
+def _cov_ratio(S: np.ndarray, M: np.ndarray, runs: int, alpha: float):
+    """Largest ``lambda`` with ``S v = lambda M v`` and its chi-square interval."""
+    from scipy.linalg import eigh
+
+    S = 0.5 * (S + S.T)
+    M = 0.5 * (M + M.T)
+    w, V = np.linalg.eigh(M)
+    if w[0] <= 1e-12 * max(w[-1], 1e-300):
+        # singular bound: directions M does not allow must have no spread at all
+        null = V[:, w <= 1e-12 * max(w[-1], 1e-300)]
+        if np.abs(null.T @ S @ null).max() > 1e-12 * max(np.abs(S).max(), 1e-300):
+            return float("inf"), [float("inf"), float("inf")]
+        keep = V[:, w > 1e-12 * max(w[-1], 1e-300)]
+        S, M = keep.T @ S @ keep, keep.T @ M @ keep
+    lam = float(eigh(S, M, eigvals_only=True)[-1])
+    dof = max(runs - 1, 1)
+    lo = lam * dof / float(chi2.ppf(1 - alpha / 2, dof))
+    hi = lam * dof / float(chi2.ppf(alpha / 2, dof))
+    return lam, [lo, hi]
 
 
 def _wrap_errors(model, err: np.ndarray) -> np.ndarray:
@@ -148,9 +277,19 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
     emp = np.einsum("rki,rkj->kij", err - err.mean(0), err - err.mean(0)) / max(runs - 1, 1)
     ee = est_err - est_err.mean(0)
     emp_t = np.einsum("rki,rkj->kij", ee, ee) / max(runs - 1, 1)
+    goal = problem.goal
+    inside = None
+    if goal.region is not None:
+        import shapely
+
+        px, py = traj[:, -1, pos[0]], traj[:, -1, pos[1]]
+        inside = (shapely.contains_xy(goal.region, px, py)
+                  | shapely.intersects_xy(goal.region.boundary, px, py))
     return SimulationResult(runs=runs, states=traj, collided=collided,
                             collision_rate_per_step=collided.mean(axis=0), empirical_cov=emp,
-                            empirical_est_err_cov=emp_t)
+                            empirical_est_err_cov=emp_t, delta=float(problem.delta),
+                            goal_inside=inside, goal_probability=goal.probability,
+                            goal_max_cov=goal.max_cov)
 
 
 def _takes_dt(model) -> bool:
