@@ -137,3 +137,62 @@ def test_overrides_parse_toml_values_and_strings():
 def test_cli_set_override_reaches_validation(capsys):
     assert main(["plan", str(ENV1), "--set", "chance.delta=3"]) == 2
     assert "chance.delta" in capsys.readouterr().err
+
+
+def _rename(d, table, old, new):
+    node = d
+    for p in table:
+        node = node[p]
+    node[new] = node.pop(old)
+
+
+TYPOS = [
+    (("chance",), "delta", "delat",
+     "chance.delat: unknown key 'delat'; did you mean 'delta'? (chance.delta is required)"),
+    ((), "environment", "enviroment",
+     "enviroment: unknown key 'enviroment'; did you mean 'environment'?"),
+    (("sensing",), "noise_std", "noise_sdt",
+     "sensing.noise_sdt: unknown key 'noise_sdt'; did you mean 'noise_std'?"),
+    (("sensing", "regions", 0), "noise_std", "noise_sdt",
+     "sensing.regions[0].noise_sdt: unknown key 'noise_sdt'; did you mean 'noise_std'?"),
+    (("steering",), "time_weight", "time_wieght",
+     "steering.time_wieght: unknown key 'time_wieght'; did you mean 'time_weight'?"),
+    (("goal",), "state", "stat", "goal.stat: unknown key 'stat'; did you mean 'state'?"),
+]
+
+
+@pytest.mark.parametrize("table,old,new,expect", TYPOS, ids=[t[2] for t in TYPOS])
+def test_typo_names_the_key_written_and_the_valid_one(table, old, new, expect):
+    d = env1_dict()
+    _rename(d, table, old, new)
+    with pytest.raises(ConfigError) as info:
+        problem_from_dict(d, source="env.toml")
+    assert str(info.value).startswith("env.toml: " + expect), str(info.value)
+
+
+@pytest.mark.parametrize("key,value,syntax,example", [
+    ("start.cov", "0.3,0.3,0.1,0.1", "[[a, b], [c, d]] (a matrix)",
+     "--set 'start.cov=[0.3,0.3,0.1,0.1]'"),
+    ("controller.Q", "1,2,3,4", "[a, b, ...] (the diagonal)", "--set 'controller.Q=[1,2,3,4]'"),
+    ("sampling.low", "0,0,0,0", "[0.1, 0.2]", "--set 'sampling.low=[0,0,0,0]'"),
+])
+def test_set_without_brackets_shows_the_toml_list_syntax(key, value, syntax, example, capsys):
+    assert main(["plan", str(ENV1), "--quiet", "--set", f"{key}={value}"]) == 2
+    err = capsys.readouterr().err
+    assert f"{key}: expected a TOML list" in err and syntax in err and example in err, err
+    assert "list[" not in err and "float]" not in err
+
+
+def test_matrix_shape_messages_use_the_right_article():
+    from bbt.base.problem import a_matrix
+
+    assert [a_matrix(n) for n in (2, 8, 11, 18, 80, 3)] == [
+        "a 2x2", "an 8x8", "an 11x11", "an 18x18", "an 80x80", "a 3x3"]
+    d = env1_dict()
+    d["start"]["cov"] = [0.3, 0.3]
+    with pytest.raises(ConfigError, match="start.cov: expected 4 diagonal entries or a 4x4 "
+                                          "matrix, got 2 numbers"):
+        problem_from_dict(d, source="env.toml")
+    d["start"]["cov"] = [[1.0, 0.0], [0.0, 1.0]]
+    with pytest.raises(ConfigError, match=r"start.cov: expected a 4x4 matrix, got shape"):
+        problem_from_dict(d, source="env.toml")

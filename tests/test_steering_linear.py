@@ -463,7 +463,7 @@ def test_get_backend_closed_form(di):
 
 
 def test_get_backend_unknown_option(di):
-    with pytest.raises(SteeringError, match="steering.horizn: unknown key; did you mean "
+    with pytest.raises(SteeringError, match="steering.horizn: unknown key 'horizn'; did you mean "
                                             "'horizon'"):
         get_backend("closed_form", model=di, horizn=5)
     with pytest.raises(SteeringError, match="steering.max_steps: must be >= 1"):

@@ -173,6 +173,13 @@ def test_parser_refuses_non_strings():
         parse_expression("px+" * 5000 + "px", _symbols())
 
 
+def test_caret_suggests_power():
+    with pytest.raises(ModelError, match=r"'\^' is not a power .* write '\*\*'") as info:
+        parse_expression("px + v^2", _symbols())
+    assert str(info.value).endswith("write '**' for a power: 'px + v**2'")
+    parse_expression("px + v**2", _symbols())          # the suggestion parses
+
+
 _LEAVES = st.sampled_from(["px", "py", "th", "om", "v", "dt", "0.5", "2", "pi"])
 _VALUES = {"px": 0.3, "py": -0.8, "th": 1.2, "om": -0.4, "v": 1.5, "dt": 0.1, "0.5": 0.5,
            "2": 2.0, "pi": math.pi}

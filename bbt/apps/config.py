@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from bbt.base.errors import BBTError, ConfigError, ModelError, ProblemError, SteeringError
 from bbt.base.method import Method
 from bbt.base.params import validate
-from bbt.base.problem import Goal, Problem
+from bbt.base.problem import Goal, Problem, a_matrix
 from bbt.base.registry import CHANCE, MODELS, PLANNERS, STEERING
 from bbt.engine.goal import goal_constraint
 
@@ -176,17 +176,20 @@ def _matrix(name: str, v, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.ndim == 1:
         if a.shape != (n,):
-            raise ProblemError(name, f"expected {n} diagonal entries or an {n}x{n} matrix, "
+            raise ProblemError(name, f"expected {n} diagonal entries or {a_matrix(n)} matrix, "
                                      f"got {a.size} numbers")
         return np.diag(a)
     if a.shape != (n, n):
-        raise ProblemError(name, f"expected an {n}x{n} matrix, got shape {a.shape}")
+        raise ProblemError(name, f"expected {a_matrix(n)} matrix, got shape {a.shape}")
     return a
 
 
 def _fmt_loc(loc) -> str:
+    """``start.cov[2]``; pydantic's names of union members (``list[float]``) are dropped."""
     out = ""
     for part in loc:
+        if isinstance(part, str) and not part.isidentifier():
+            continue
         if isinstance(part, int):
             out += f"[{part}]"
         else:
@@ -345,19 +348,47 @@ def _field_names(loc) -> list[str]:
     return list(model.model_fields)
 
 
-def _pydantic_message(err: dict) -> str:
+def _pydantic_message(err: dict, errors: list[dict] = ()) -> str:
     kind = err["type"]
+    key = err["loc"][-1] if err["loc"] else ""
     if kind == "extra_forbidden":
-        near = difflib.get_close_matches(str(err["loc"][-1]), _field_names(err["loc"]), n=1)
-        return "unknown key" + (f"; did you mean {near[0]!r}?" if near else "")
+        near = difflib.get_close_matches(str(key), _field_names(err["loc"]), n=1)
+        return f"unknown key {key!r}" + (f"; did you mean {near[0]!r}?" if near else "")
     if kind == "missing":
         return "required key is missing"
     msg = err["msg"]
     if kind.startswith("list_type") or "list[" in msg or kind == "union_tag_invalid" or (
             "valid list" in msg):
-        return ("expected a list of numbers in TOML syntax, e.g. [0.1, 0.2] (on the command "
-                "line: --set key=[0.1,0.2])")
+        where = _fmt_loc(err["loc"])
+        # a Vector | Matrix field reports one error per member of the union
+        matrix = any(_fmt_loc(e["loc"]) == where and "list[list[" in "".join(
+            str(p) for p in e["loc"]) for e in errors)
+        syntax = ("a TOML list: [a, b, ...] (the diagonal) or [[a, b], [c, d]] (a matrix)"
+                  if matrix else "a TOML list of numbers, e.g. [0.1, 0.2]")
+        got = err.get("input")
+        example = f"[{got}]" if isinstance(got, str) and "," in got else "[0.1,0.2]"
+        if isinstance(got, int | float) and not isinstance(got, bool):
+            example = f"[{got}]"
+        return (f"expected {syntax}, got {got!r} (on the command line: "
+                f"--set '{where}={example}')")
     return msg
+
+
+def _typo_of(data: dict, err: dict) -> str | None:
+    """For a missing key, the unknown key next to it that looks like a typo of it
+    (in tables that also take plugin parameters, the typo itself is no error)."""
+    node = data
+    for part in err["loc"][:-1]:
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            return None
+    if not isinstance(node, dict):
+        return None
+    known = set(_field_names(err["loc"]))
+    written = [k for k in node if k not in known]
+    near = difflib.get_close_matches(str(err["loc"][-1]), written, n=1, cutoff=0.6)
+    return near[0] if near else None
 
 
 def problem_from_dict(data: dict, source: str = "<dict>") -> tuple[Problem, Method]:
@@ -370,8 +401,13 @@ def problem_from_dict(data: dict, source: str = "<dict>") -> tuple[Problem, Meth
         # a typo shows up as an unknown key *and* a missing one: report the typo
         errors.sort(key=lambda e: e["type"] != "extra_forbidden")
         err = errors[0]
-        raise ConfigError(f"{source}: {_fmt_loc(err['loc'])}: {_pydantic_message(err)}") \
-            from None
+        if err["type"] == "missing" and (typo := _typo_of(data, err)) is not None:
+            missing = err["loc"][-1]
+            where = _fmt_loc((*err["loc"][:-1], typo))
+            raise ConfigError(f"{source}: {where}: unknown key {typo!r}; did you mean "
+                              f"{missing!r}? ({_fmt_loc(err['loc'])} is required)") from None
+        raise ConfigError(f"{source}: {_fmt_loc(err['loc'])}: "
+                          f"{_pydantic_message(err, errors)}") from None
     try:
         return _build(cfg, source)
     except ProblemError as exc:

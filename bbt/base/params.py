@@ -235,7 +235,7 @@ def validate(params: Mapping[str, Param] | Iterable[Param], values: Mapping[str,
             near = get_close_matches(key, list(table) + list(suggest), n=1, cutoff=0.6)
             hint = f"; did you mean {near[0]!r}?" if near else ""
             known = ", ".join(sorted(table)) or "none"
-            raise ParameterError(f"{where}.{key}: unknown key{hint} (known: {known})")
+            raise ParameterError(f"{where}.{key}: unknown key {key!r}{hint} (known: {known})")
         out[key] = table[key].check(value, f"{where}.{key}")
     for key, p in table.items():
         if p.required and key not in out:

@@ -21,14 +21,22 @@ import numpy as np
 
 from bbt.base.errors import ProblemError
 
-__all__ = ["ProblemError", "Goal", "Problem", "check_covariance"]
+__all__ = ["ProblemError", "Goal", "Problem", "check_covariance", "a_matrix"]
+
+
+def a_matrix(n: int, m: int | None = None) -> str:
+    """``"a 2x2"`` / ``"an 8x8"``: the shape with the article it is read with."""
+    m = n if m is None else m
+    s = str(n)
+    an = s.startswith("8") or s in ("11", "18")
+    return f"{'an' if an else 'a'} {n}x{m}"
 
 
 def check_covariance(name: str, M: np.ndarray, n: int, *, definite: bool = False) -> np.ndarray:
     """Validate an ``n x n`` symmetric positive semidefinite (or definite) matrix."""
     M = np.asarray(M, dtype=float)
     if M.shape != (n, n):
-        raise ProblemError(name, f"expected a {n}x{n} matrix, got shape {M.shape}")
+        raise ProblemError(name, f"expected {a_matrix(n)} matrix, got shape {M.shape}")
     if not np.isfinite(M).all():
         raise ProblemError(name, "contains NaN or infinite entries")
     scale = max(float(np.abs(M).max()), 1e-300)

@@ -185,6 +185,10 @@ def parse_expression(text: str, symbols: Mapping[str, Any], *,
         if isinstance(node, ast.BinOp):
             op = _BINOPS.get(type(node.op))
             if op is None:
+                if isinstance(node.op, ast.BitXor):
+                    raise ModelError(field, f"{quoted}: '^' is not a power in Python (it is "
+                                            f"the bitwise xor); write '**' for a power: "
+                                            f"{text.replace('^', '**')!r}")
                 raise refuse(node, f"the operator {_OP_TEXT.get(type(node.op), '?')!r}")
             return op(visit(node.left, depth + 1), visit(node.right, depth + 1))
         if isinstance(node, ast.UnaryOp):
