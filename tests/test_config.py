@@ -196,3 +196,43 @@ def test_matrix_shape_messages_use_the_right_article():
     d["start"]["cov"] = [[1.0, 0.0], [0.0, 1.0]]
     with pytest.raises(ConfigError, match=r"start.cov: expected a 4x4 matrix, got shape"):
         problem_from_dict(d, source="env.toml")
+
+
+def test_variances_are_accepted_instead_of_standard_deviations():
+    ref, _ = problem_from_dict(env1_dict(), source="env.toml")
+    d = env1_dict()
+    d["noise"] = {"process_var": [0.03 ** 2, 0.03 ** 2, 0.02 ** 2, 0.02 ** 2]}
+    d["sensing"]["noise_var"] = d["sensing"].pop("noise_std") ** 2
+    region = d["sensing"]["regions"][0]
+    region["noise_var"] = region.pop("noise_std") ** 2
+    problem, _ = problem_from_dict(d, source="env.toml")
+    np.testing.assert_allclose(problem.model.G, ref.model.G, rtol=1e-12)
+    pts = np.array([[5.0, 0.5], [5.0, 3.0]])
+    np.testing.assert_allclose(problem.environment.sensing_std(pts), [0.01, 1.0], rtol=1e-12)
+    np.testing.assert_allclose(problem.environment.sensing_std(pts),
+                               ref.environment.sensing_std(pts))
+
+
+@pytest.mark.parametrize("edit,expect", [
+    (lambda d: d["noise"].update(process_var=[1e-3] * 4),
+     "noise: give exactly one of process_std (standard deviations per sqrt(second)) and "
+     "process_var (variances per second), not both"),
+    (lambda d: d["sensing"].update(noise_var=1.0),
+     "sensing: give exactly one of noise_std (a standard deviation) and noise_var"),
+    (lambda d: d["sensing"]["regions"][0].update(noise_var=1e-4),
+     "sensing.regions[0]: give exactly one of noise_std"),
+    (lambda d: d["sensing"]["regions"][0].pop("noise_std"),
+     "sensing.regions[0]: needs noise_std (a standard deviation) or noise_var (a variance)"),
+    (lambda d: d.update(noise={"process_var": [1e-3] * 3}),
+     "noise.process_var: double_integrator needs 4 values"),
+    (lambda d: d.update(noise={"process_var": [1e-3, -1.0, 0.0, 0.0]}),
+     "noise.process_var[1]"),
+    (lambda d: d["sensing"].update(noise_std=None) or d["sensing"].pop("noise_std")
+     or d["sensing"].update(noise_var=0.0), "sensing.noise_var"),
+])
+def test_std_and_var_exclusive_and_checked(edit, expect):
+    d = env1_dict()
+    edit(d)
+    with pytest.raises(ConfigError) as info:
+        problem_from_dict(d, source="env.toml")
+    assert expect in str(info.value), str(info.value)

@@ -71,8 +71,27 @@ class Shape(_Strict):
         return g
 
 
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegVector = list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+
+
+def _std_or_var(where: str, std, var, default=None):
+    """One of a standard deviation ``std`` and a variance ``var`` (both may not be given):
+    the standard deviation, ``sqrt(var)`` for a variance."""
+    if std is not None and var is not None:
+        raise ProblemError(where, "give exactly one of noise_std (a standard deviation) and "
+                                  "noise_var (a variance), not both")
+    if var is not None:
+        return float(np.sqrt(var))
+    if std is None and default is None:
+        raise ProblemError(where, "needs noise_std (a standard deviation) or noise_var (a "
+                                  "variance)")
+    return float(default if std is None else std)
+
+
 class Region(Shape):
-    noise_std: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    noise_std: Positive | None = None          # standard deviation of the sensing noise
+    noise_var: Positive | None = None          # or its variance (noise_std ** 2)
 
 
 class ModelCfg(_Strict):
@@ -84,11 +103,17 @@ class ModelCfg(_Strict):
 
 
 class NoiseCfg(_Strict):
-    process_std: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] | None = None
+    """Process noise ``G = sqrt(dt) diag(process_std)``: standard deviations per state per
+    sqrt(second), or ``process_var``, the variances per state per second
+    (``process_std ** 2``, the diagonal of the continuous-time noise intensity)."""
+
+    process_std: NonNegVector | None = None
+    process_var: NonNegVector | None = None
 
 
 class SensingCfg(_Strict):
-    noise_std: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    noise_std: Positive | None = None          # default 1.0; a standard deviation
+    noise_var: Positive | None = None          # or its variance
     margin_sigma: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1.0
     regions: list[Region] = []
 
@@ -224,9 +249,17 @@ def _build_model(cfg: ProblemCfg):
     if mt not in MODELS:
         _unknown("model.type", mt, MODELS)
     values = dict(cfg.model.model_extra or {})
-    ps = cfg.noise.process_std
-    if "process_std" in values:
-        raise ProblemError("model.process_std", "set it as noise.process_std")
+    ps, pv = cfg.noise.process_std, cfg.noise.process_var
+    noise_key = "noise.process_var" if pv is not None else "noise.process_std"
+    if ps is not None and pv is not None:
+        raise ProblemError("noise", "give exactly one of process_std (standard deviations "
+                                    "per sqrt(second)) and process_var (variances per "
+                                    "second), not both")
+    if pv is not None:
+        ps = [float(np.sqrt(v)) for v in pv]
+    for key in ("process_std", "process_var"):
+        if key in values:
+            raise ProblemError(f"model.{key}", f"set it as noise.{key}")
     params = _plugin_params(MODELS, mt, values, "model", fixed=("type",))
     params = {**{k: p.default for k, p in MODELS.params(mt).items()}, **params}
     if ps is not None:
@@ -234,12 +267,15 @@ def _build_model(cfg: ProblemCfg):
     elif mt == "symbolic":
         n = len(params.get("states") or ())
         raise ProblemError("noise.process_std",
-                           f'required for type = "symbolic" ({n} values, one per state)')
+                           f'required for type = "symbolic" ({n} values, one per state; or '
+                           f'noise.process_var, the variances)')
     try:
         return MODELS.get(mt)(**params)
     except ModelError as exc:
-        where = "noise." if exc.field.startswith("process_std") else "model."
-        raise ProblemError(where + exc.field, exc.message) from None
+        if exc.field.startswith("process_std"):
+            raise ProblemError(noise_key + exc.field[len("process_std"):],
+                               exc.message) from None
+        raise ProblemError("model." + exc.field, exc.message) from None
 
 
 def _unknown(field: str, name: str, registry) -> None:
@@ -291,11 +327,13 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     n, m = model.n, model.m
     obstacles = [o.geometry(f"environment.obstacles[{i}]")
                  for i, o in enumerate(cfg.environment.obstacles)]
-    regions = [(r.geometry(f"sensing.regions[{i}]"), r.noise_std)
+    regions = [(r.geometry(f"sensing.regions[{i}]"),
+                _std_or_var(f"sensing.regions[{i}]", r.noise_std, r.noise_var))
                for i, r in enumerate(cfg.sensing.regions)]
+    default_std = _std_or_var("sensing", cfg.sensing.noise_std, cfg.sensing.noise_var, 1.0)
     try:
         env = Environment(cfg.environment.bounds, obstacles, regions,
-                          default_noise_std=cfg.sensing.noise_std)
+                          default_noise_std=default_std)
     except ValueError as exc:
         raise ProblemError("environment", str(exc)) from None
     P0 = _matrix("start.cov", cfg.start.cov, n)
