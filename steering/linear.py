@@ -150,7 +150,9 @@ class ClosedFormLinear:
                               Capability.TIME_INVARIANT_GAINS, Capability.BATCHED})
     params = (
         Param("time_weight", "float", 1.0, "weight of the duration T*dt in the edge cost "
-              "(nominal speed about sqrt(time_weight / R))", ge=0),
+              "(rest to rest over a distance D with R = r I: single integrator, "
+              "constant speed sqrt(time_weight / r); double integrator, duration "
+              "sqrt(6 D) (r / time_weight)^(1/4), so no fixed speed; see README)", ge=0),
         Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
               "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
         Param("min_steps", "int", None, "shortest horizon", ge=1,

@@ -539,3 +539,19 @@ def test_edge_builder_caches_read_only_gains_and_prices_the_edge(di):
     cv = ConvexLinear(di, time_weight=2.0)
     edge = cv.connect(np.zeros(4), np.array([1.0, 0.5, 0.0, 0.0]))
     assert edge.gains is cv.closed_form._gains_cache[edge.steps]
+
+
+@pytest.mark.parametrize("D,w", [(1.0, 1.0), (4.0, 1.0), (4.0, 10.0)])
+def test_time_weight_duration_matches_the_documented_relation(D, w):
+    """README: rest to rest over D, R = I: single integrator tau = D / sqrt(w);
+    double integrator tau = sqrt(6 D) w^(-1/4) (continuous-time limit, within 2 steps)."""
+    from bbt.plugins.models.linear import double_integrator, single_integrator
+
+    for model, tau in ((single_integrator(), D / np.sqrt(w)),
+                       (double_integrator(), np.sqrt(6 * D) * w ** -0.25)):
+        n = model.n
+        xb = np.zeros(n)
+        xb[0] = D
+        edge = get_backend("closed_form", model=model, time_weight=w,
+                           max_steps=400).connect(np.zeros(n), xb)
+        assert abs(edge.steps * model.dt - tau) <= 2 * model.dt
