@@ -203,8 +203,10 @@ class ConvexLinear:
     derive_defaults = ClosedFormLinear.derive_defaults   # the same horizon rule
     params = (
         Param("time_weight", "float", None, "weight of the duration T*dt in the edge cost "
-              "(Python default 1.0)", ge=0,
-              derived="a rest-to-rest edge across the near radius takes 20 steps"),
+              "(Python default 1.0; rest to rest over a distance D with R = r I: single "
+              "integrator, constant speed sqrt(time_weight / r); double integrator, "
+              "duration sqrt(6 D) (r / time_weight)^(1/4), so no fixed speed; see README)",
+              ge=0, derived="a rest-to-rest edge across the near radius takes 20 steps"),
         Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
               "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
         Param("min_steps", "int", None, "shortest horizon", ge=1,

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from bbt.base.errors import BBTError, ConfigError, ModelError, ProblemError, SteeringError
 from bbt.base.method import Method
 from bbt.base.params import validate
-from bbt.base.problem import Goal, Problem
+from bbt.base.problem import Goal, Problem, a_matrix
 from bbt.base.registry import CHANCE, MODELS, PLANNERS, STEERING
 from bbt.engine.goal import goal_constraint
 
@@ -71,8 +71,27 @@ class Shape(_Strict):
         return g
 
 
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegVector = list[Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+
+
+def _std_or_var(where: str, std, var, default=None):
+    """One of a standard deviation ``std`` and a variance ``var`` (both may not be given):
+    the standard deviation, ``sqrt(var)`` for a variance."""
+    if std is not None and var is not None:
+        raise ProblemError(where, "give exactly one of noise_std (a standard deviation) and "
+                                  "noise_var (a variance), not both")
+    if var is not None:
+        return float(np.sqrt(var))
+    if std is None and default is None:
+        raise ProblemError(where, "needs noise_std (a standard deviation) or noise_var (a "
+                                  "variance)")
+    return float(default if std is None else std)
+
+
 class Region(Shape):
-    noise_std: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    noise_std: Positive | None = None          # standard deviation of the sensing noise
+    noise_var: Positive | None = None          # or its variance (noise_std ** 2)
 
 
 class ModelCfg(_Strict):
@@ -84,11 +103,17 @@ class ModelCfg(_Strict):
 
 
 class NoiseCfg(_Strict):
-    process_std: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] | None = None
+    """Process noise ``G = sqrt(dt) diag(process_std)``: standard deviations per state per
+    sqrt(second), or ``process_var``, the variances per state per second
+    (``process_std ** 2``, the diagonal of the continuous-time noise intensity)."""
+
+    process_std: NonNegVector | None = None
+    process_var: NonNegVector | None = None
 
 
 class SensingCfg(_Strict):
-    noise_std: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.0
+    noise_std: Positive | None = None          # default 1.0; a standard deviation
+    noise_var: Positive | None = None          # or its variance
     margin_sigma: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1.0
     regions: list[Region] = []
 
@@ -176,17 +201,20 @@ def _matrix(name: str, v, n: int) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.ndim == 1:
         if a.shape != (n,):
-            raise ProblemError(name, f"expected {n} diagonal entries or an {n}x{n} matrix, "
+            raise ProblemError(name, f"expected {n} diagonal entries or {a_matrix(n)} matrix, "
                                      f"got {a.size} numbers")
         return np.diag(a)
     if a.shape != (n, n):
-        raise ProblemError(name, f"expected an {n}x{n} matrix, got shape {a.shape}")
+        raise ProblemError(name, f"expected {a_matrix(n)} matrix, got shape {a.shape}")
     return a
 
 
 def _fmt_loc(loc) -> str:
+    """``start.cov[2]``; pydantic's names of union members (``list[float]``) are dropped."""
     out = ""
     for part in loc:
+        if isinstance(part, str) and not part.isidentifier():
+            continue
         if isinstance(part, int):
             out += f"[{part}]"
         else:
@@ -221,9 +249,17 @@ def _build_model(cfg: ProblemCfg):
     if mt not in MODELS:
         _unknown("model.type", mt, MODELS)
     values = dict(cfg.model.model_extra or {})
-    ps = cfg.noise.process_std
-    if "process_std" in values:
-        raise ProblemError("model.process_std", "set it as noise.process_std")
+    ps, pv = cfg.noise.process_std, cfg.noise.process_var
+    noise_key = "noise.process_var" if pv is not None else "noise.process_std"
+    if ps is not None and pv is not None:
+        raise ProblemError("noise", "give exactly one of process_std (standard deviations "
+                                    "per sqrt(second)) and process_var (variances per "
+                                    "second), not both")
+    if pv is not None:
+        ps = [float(np.sqrt(v)) for v in pv]
+    for key in ("process_std", "process_var"):
+        if key in values:
+            raise ProblemError(f"model.{key}", f"set it as noise.{key}")
     params = _plugin_params(MODELS, mt, values, "model", fixed=("type",))
     params = {**{k: p.default for k, p in MODELS.params(mt).items()}, **params}
     if ps is not None:
@@ -231,12 +267,15 @@ def _build_model(cfg: ProblemCfg):
     elif mt == "symbolic":
         n = len(params.get("states") or ())
         raise ProblemError("noise.process_std",
-                           f'required for type = "symbolic" ({n} values, one per state)')
+                           f'required for type = "symbolic" ({n} values, one per state; or '
+                           f'noise.process_var, the variances)')
     try:
         return MODELS.get(mt)(**params)
     except ModelError as exc:
-        where = "noise." if exc.field.startswith("process_std") else "model."
-        raise ProblemError(where + exc.field, exc.message) from None
+        if exc.field.startswith("process_std"):
+            raise ProblemError(noise_key + exc.field[len("process_std"):],
+                               exc.message) from None
+        raise ProblemError("model." + exc.field, exc.message) from None
 
 
 def _unknown(field: str, name: str, registry) -> None:
@@ -288,11 +327,13 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     n, m = model.n, model.m
     obstacles = [o.geometry(f"environment.obstacles[{i}]")
                  for i, o in enumerate(cfg.environment.obstacles)]
-    regions = [(r.geometry(f"sensing.regions[{i}]"), r.noise_std)
+    regions = [(r.geometry(f"sensing.regions[{i}]"),
+                _std_or_var(f"sensing.regions[{i}]", r.noise_std, r.noise_var))
                for i, r in enumerate(cfg.sensing.regions)]
+    default_std = _std_or_var("sensing", cfg.sensing.noise_std, cfg.sensing.noise_var, 1.0)
     try:
         env = Environment(cfg.environment.bounds, obstacles, regions,
-                          default_noise_std=cfg.sensing.noise_std)
+                          default_noise_std=default_std)
     except ValueError as exc:
         raise ProblemError("environment", str(exc)) from None
     P0 = _matrix("start.cov", cfg.start.cov, n)
@@ -345,19 +386,47 @@ def _field_names(loc) -> list[str]:
     return list(model.model_fields)
 
 
-def _pydantic_message(err: dict) -> str:
+def _pydantic_message(err: dict, errors: list[dict] = ()) -> str:
     kind = err["type"]
+    key = err["loc"][-1] if err["loc"] else ""
     if kind == "extra_forbidden":
-        near = difflib.get_close_matches(str(err["loc"][-1]), _field_names(err["loc"]), n=1)
-        return "unknown key" + (f"; did you mean {near[0]!r}?" if near else "")
+        near = difflib.get_close_matches(str(key), _field_names(err["loc"]), n=1)
+        return f"unknown key {key!r}" + (f"; did you mean {near[0]!r}?" if near else "")
     if kind == "missing":
         return "required key is missing"
     msg = err["msg"]
     if kind.startswith("list_type") or "list[" in msg or kind == "union_tag_invalid" or (
             "valid list" in msg):
-        return ("expected a list of numbers in TOML syntax, e.g. [0.1, 0.2] (on the command "
-                "line: --set key=[0.1,0.2])")
+        where = _fmt_loc(err["loc"])
+        # a Vector | Matrix field reports one error per member of the union
+        matrix = any(_fmt_loc(e["loc"]) == where and "list[list[" in "".join(
+            str(p) for p in e["loc"]) for e in errors)
+        syntax = ("a TOML list: [a, b, ...] (the diagonal) or [[a, b], [c, d]] (a matrix)"
+                  if matrix else "a TOML list of numbers, e.g. [0.1, 0.2]")
+        got = err.get("input")
+        example = f"[{got}]" if isinstance(got, str) and "," in got else "[0.1,0.2]"
+        if isinstance(got, int | float) and not isinstance(got, bool):
+            example = f"[{got}]"
+        return (f"expected {syntax}, got {got!r} (on the command line: "
+                f"--set '{where}={example}')")
     return msg
+
+
+def _typo_of(data: dict, err: dict) -> str | None:
+    """For a missing key, the unknown key next to it that looks like a typo of it
+    (in tables that also take plugin parameters, the typo itself is no error)."""
+    node = data
+    for part in err["loc"][:-1]:
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            return None
+    if not isinstance(node, dict):
+        return None
+    known = set(_field_names(err["loc"]))
+    written = [k for k in node if k not in known]
+    near = difflib.get_close_matches(str(err["loc"][-1]), written, n=1, cutoff=0.6)
+    return near[0] if near else None
 
 
 def problem_from_dict(data: dict, source: str = "<dict>") -> tuple[Problem, Method]:
@@ -370,8 +439,13 @@ def problem_from_dict(data: dict, source: str = "<dict>") -> tuple[Problem, Meth
         # a typo shows up as an unknown key *and* a missing one: report the typo
         errors.sort(key=lambda e: e["type"] != "extra_forbidden")
         err = errors[0]
-        raise ConfigError(f"{source}: {_fmt_loc(err['loc'])}: {_pydantic_message(err)}") \
-            from None
+        if err["type"] == "missing" and (typo := _typo_of(data, err)) is not None:
+            missing = err["loc"][-1]
+            where = _fmt_loc((*err["loc"][:-1], typo))
+            raise ConfigError(f"{source}: {where}: unknown key {typo!r}; did you mean "
+                              f"{missing!r}? ({_fmt_loc(err['loc'])} is required)") from None
+        raise ConfigError(f"{source}: {_fmt_loc(err['loc'])}: "
+                          f"{_pydantic_message(err, errors)}") from None
     try:
         return _build(cfg, source)
     except ProblemError as exc:
