@@ -196,6 +196,8 @@ def _summary(result, problem, sim=None) -> str:
                      f" (delta {problem.delta})")
     if result.note:
         lines.append(f"  note: {result.note}")
+    if getattr(result, "diagnosis", None) is not None:
+        lines.append("  diagnosis:\n" + result.diagnosis.text(indent="    "))
     if result.stop_reason:
         lines.append(f"  stopped by: {result.stop_reason.replace('_', ' ')}")
     lines.append(f"  {s['samples']} samples, {s['vertices']} vertices, {s['edges']} edges, "

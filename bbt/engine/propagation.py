@@ -94,6 +94,7 @@ class BatchResult:
     #                         below delta, see Propagator.chance_probabilities) over the steps
     reason: np.ndarray      # (N,) int reason code (OK, CHANCE, NON_FINITE)
     steps: int              # total covariance steps computed
+    worst_step: np.ndarray | None = None   # (N,) step of max_prob (for diagnosis/plots)
 
 
 @dataclass
@@ -179,7 +180,8 @@ def propagate_batch(
     out_Pt = np.empty((N, n, n))
     cost = np.array([e.cost for e in edges], dtype=float)
     if N == 0:
-        return BatchResult(np.zeros(0, bool), out_P, out_Pt, cost, np.zeros(0), np.zeros(0, int), 0)
+        return BatchResult(np.zeros(0, bool), out_P, out_Pt, cost, np.zeros(0), np.zeros(0, int), 0,
+                           np.zeros(0, int))
     Ts = np.array([e.T for e in edges])
     order = np.argsort(-Ts, kind="stable")
     Ts_sorted = Ts[order]
@@ -316,6 +318,7 @@ def propagate_batch(
     if mask.any():
         probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
     max_prob = probs.max(axis=1)
+    worst_step = probs.argmax(axis=1)
     viol = (probs >= prop.chance.delta).any(axis=1)
     reason = np.where(bad, NON_FINITE, np.where(viol, CHANCE, OK))
 
@@ -326,7 +329,7 @@ def propagate_batch(
     reason = reason[inv]
     return BatchResult(
         ok=reason == OK, P=out_P, Pt=out_Pt, cost=cost + fb_cost[inv],
-        max_prob=max_prob[inv], reason=reason, steps=int(steps),
+        max_prob=max_prob[inv], reason=reason, steps=int(steps), worst_step=worst_step[inv],
     )
 
 

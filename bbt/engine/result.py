@@ -59,6 +59,7 @@ class PlanResult:
     interrupted: bool = False
     stop_reason: str | None = None
     planner_obj: object = field(default=None, repr=False)
+    diagnosis: object = None      # bbt.engine.diagnosis.Diagnosis when not solved
 
     def __bool__(self) -> bool:
         return bool(self.status)
@@ -81,6 +82,11 @@ class PlanResult:
             "propagation_rejected": dict(sorted(pl.stats.rejected.items())),
         }
         path = build_path(pl, pl.best) if pl.best is not None else None
+        diagnosis = None
+        if pl.best is None:
+            from bbt.engine.diagnosis import diagnose
+
+            diagnosis = diagnose(pl)
         return cls(
             status=Status.SOLVED if pl.best is not None else Status.NO_SOLUTION,
             planner=pl.name, seed=pl.seed,
@@ -89,6 +95,7 @@ class PlanResult:
             best_cost=None if pl.best is None else float(pl.best.cost),
             trace=list(pl.trace), stats=stats, elapsed_s=pl.elapsed(), path=path, note=note,
             interrupted=pl.interrupted, stop_reason=pl.stop_reason, planner_obj=pl,
+            diagnosis=diagnosis,
         )
 
     def to_dict(self) -> dict:
@@ -98,7 +105,9 @@ class PlanResult:
         ``trace`` ([time_s, cost] per improvement), ``stats``, ``path`` (None without a
         solution, else ``vertices``, ``nominal``, ``controls``,
         ``max_collision_probability``, ``cost``, ``final_cov``, ``goal_probability``,
-        ``enters_information_region``) and ``note`` when there is one; the CLI adds
+        ``enters_information_region``), ``note`` when there is one and ``diagnosis``
+        (None when solved, else ``findings`` -- each with a ``code`` and a ``text`` --
+        and ``suggestions``, see :mod:`bbt.engine.diagnosis`); the CLI adds
         ``problem``, ``config`` and, with ``--validate``, ``validation``."""
         d = {
             "status": self.status.value,
@@ -113,6 +122,7 @@ class PlanResult:
             "trace": [[float(t), float(c)] for t, c in self.trace],
             "stats": self.stats,
             "path": None,
+            "diagnosis": None if self.diagnosis is None else self.diagnosis.to_dict(),
         }
         if self.note:
             d["note"] = self.note

@@ -26,6 +26,7 @@ from bbt.base.termination import (
 from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
+from bbt.engine.diagnosis import RejectionLog
 from bbt.engine.goal import goal_constraint
 from bbt.engine.graph import Graph, Sampler
 from bbt.engine.propagation import REASONS, Propagator
@@ -52,6 +53,7 @@ class RunStats:
     rejected: Counter = field(default_factory=Counter)
     expansions: int = 0
     batches: int = 0
+    log: RejectionLog = field(default_factory=RejectionLog)   # for the diagnosis
 
 
 #: The engine's parameters, shared by every planner built on :class:`BeliefPlanner`.
@@ -258,6 +260,7 @@ class BeliefPlanner:
             ok = np.flatnonzero(res.ok)
             for i in np.flatnonzero(~res.ok).tolist():
                 self.stats.rejected[REASONS[int(res.reason[i])]] += 1
+            self.stats.log.record(res, [eid for _, eid in part], edges)
             if ok.size:
                 ges = [self.graph.edges[part[i][1]] for i in ok.tolist()]
                 srcs = [part[i][0] for i in ok.tolist()]
@@ -280,9 +283,10 @@ class BeliefPlanner:
         if self.best is not None and node.cost >= self.best.cost:
             return
         if self.goal_constraint.active:
-            ok, _ = self.goal_constraint.check(self.problem.goal.state, node.P)
+            ok, goal_prob = self.goal_constraint.check(self.problem.goal.state, node.P)
             if not ok:
                 self.stats.rejected["goal_constraint"] += 1
+                self.stats.log.goal(goal_prob, node.P)
                 return
         path = self.tree.path_to(node.id)
         sol = Solution(cost=node.cost, node_id=node.id, edge_ids=[p.edge for p in path[1:]],
