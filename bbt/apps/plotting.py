@@ -11,13 +11,37 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
+from matplotlib.collections import EllipseCollection, LineCollection  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
 
 __all__ = ["draw_environment", "draw_graph", "draw_belief_tree", "draw_plan",
            "draw_simulation", "plot_result", "plot_simulation", "plot_cost_over_time",
-           "ellipse"]
+           "ellipse", "MAX_EDGES", "MAX_ELLIPSES"]
+
+#: Caps on what a figure draws of a large graph / belief tree (an evenly spread,
+#: deterministic subset is drawn and the figure says "showing k of n").
+MAX_EDGES = 3000
+MAX_ELLIPSES = 1500
+
+
+def _subset(n: int, cap: int) -> np.ndarray:
+    """Indices of an evenly spread subset of ``range(n)`` of at most ``cap`` items."""
+    if n <= cap:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, cap).round().astype(int))
+
+
+def _ellipse_params(covs: np.ndarray, nsig: float):
+    """Widths, heights and angles (degrees) of the ``nsig``-sigma ellipses of stacked 2x2
+    covariances, in closed form (the same ellipses as :func:`ellipse`)."""
+    a, c = covs[:, 0, 0], covs[:, 1, 1]
+    b = 0.5 * (covs[:, 0, 1] + covs[:, 1, 0])
+    mid, rad = 0.5 * (a + c), np.sqrt((0.5 * (a - c)) ** 2 + b * b)
+    big, small = np.clip(mid + rad, 0, None), np.clip(mid - rad, 0, None)
+    angle = np.degrees(0.5 * np.arctan2(2 * b, a - c))
+    return 2 * nsig * np.sqrt(big), 2 * nsig * np.sqrt(small), angle
 
 
 def ellipse(mean, cov, nsig: float = 2.0, **kw) -> Ellipse:
@@ -44,34 +68,71 @@ def draw_environment(ax, env) -> None:
     ax.set_aspect("equal")
 
 
-def draw_graph(ax, graph, pos=(0, 1), max_edges: int = 20000) -> None:
-    segs = [ge.edge.states[:, list(pos)] for ge in graph.edges[:max_edges]]
+def draw_graph(ax, graph, pos=(0, 1), max_edges: int | None = None) -> tuple[int, int]:
+    """The graph's nominal edges (an evenly spread subset of at most ``max_edges``, default
+    :data:`MAX_EDGES`) and vertices; returns (edges shown, edges)."""
+    max_edges = MAX_EDGES if max_edges is None else max_edges
+    n = len(graph.edges)
+    idx = _subset(n, max_edges)
+    segs = [graph.edges[i].edge.states[:, list(pos)] for i in idx.tolist()]
     if segs:
         ax.add_collection(LineCollection(segs, colors="0.6", linewidths=0.3, alpha=0.5,
                                          zorder=1))
     st = np.array(graph.states)
     ax.plot(st[:, pos[0]], st[:, pos[1]], ".", color="0.3", ms=2, zorder=2)
+    return len(idx), n
 
 
-def draw_belief_tree(ax, planner, nsig: float = 2.0) -> None:
-    """Every alive belief node as its position-covariance ellipse at its vertex."""
+TREE_COLOR = "#d62728"
+
+
+def draw_belief_tree(ax, planner, nsig: float = 2.0,
+                     max_ellipses: int | None = None) -> tuple[int, int]:
+    """The alive belief nodes as the ``nsig``-sigma ellipses of the position block of their
+    state covariance ``P`` (= P^ + P~), centred at their vertex: an evenly spread subset (in
+    node-id order) of at most ``max_ellipses`` (default :data:`MAX_ELLIPSES`), in one
+    collection.  Returns (shown, alive)."""
+    max_ellipses = MAX_ELLIPSES if max_ellipses is None else max_ellipses
     pos = list(planner.model.position)
-    ix = np.ix_(pos, pos)
-    for vertex, ids in planner.tree.at_vertex.items():
-        x = planner.graph.states[vertex][pos]
-        for nid in ids:
-            nd = planner.tree.nodes[nid]
-            ax.add_patch(ellipse(x, nd.P[ix], nsig, facecolor="none", edgecolor="#d62728",
-                                 lw=0.5, alpha=0.7, zorder=3))
+    ix = (slice(None), *np.ix_(pos, pos))
+    ids = sorted(nid for v_ids in planner.tree.at_vertex.values() for nid in v_ids)
+    pick = [ids[i] for i in _subset(len(ids), max_ellipses).tolist()]
+    if pick:
+        nodes = [planner.tree.nodes[i] for i in pick]
+        xy = np.array([planner.graph.states[nd.vertex][pos] for nd in nodes])
+        w, h, ang = _ellipse_params(np.array([nd.P for nd in nodes])[ix], nsig)
+        ax.add_collection(EllipseCollection(w, h, ang, units="xy", offsets=xy,
+                                            offset_transform=ax.transData,
+                                            facecolors="none", edgecolors=TREE_COLOR,
+                                            linewidths=0.5, alpha=0.7, zorder=3))
+    return len(pick), len(ids)
+
+
+def draw_rejections(ax, diagnosis) -> None:
+    """The recorded positions of rejected steps (worst step of each chance-rejected
+    propagation) and the tightest one."""
+    pts = np.asarray(diagnosis.points, dtype=float).reshape(-1, 2)
+    if len(pts):
+        ax.plot(pts[:, 0], pts[:, 1], "x", color="#9467bd", ms=3, mew=0.6, alpha=0.6,
+                zorder=4, label=f"chance-rejected step ({len(pts)} of "
+                f"{diagnosis.points_total} rejections)")
+    for f in diagnosis.findings:
+        if f["code"] == "chance_constraint" and "tightest_position" in f:
+            x, y = f["tightest_position"]
+            ax.plot(x, y, "D", mfc="none", mec="#9467bd", ms=8, mew=1.2, zorder=8,
+                    label=f"tightest rejection, P = {f['tightest_probability']:.2g} "
+                    f"(delta {f['delta']:.2g})")
 
 
 def draw_plan(ax, path, pos=(0, 1), nsig: float = 2.0, every: int = 5, color="#2ca02c") -> None:
     p = path.states[:, list(pos)]
     ax.plot(p[:, 0], p[:, 1], "-", color=color, lw=1.8, zorder=5, label="nominal plan")
-    ix = np.ix_(list(pos), list(pos))
-    for k in range(0, len(p), every):
-        ax.add_patch(ellipse(p[k], path.P[k][ix], nsig, facecolor="none", edgecolor=color,
-                             lw=0.7, zorder=5))
+    ks = np.arange(0, len(p), every)
+    w, h, ang = _ellipse_params(path.P[ks][(slice(None), *np.ix_(list(pos), list(pos)))],
+                                nsig)
+    ax.add_collection(EllipseCollection(w, h, ang, units="xy", offsets=p[ks],
+                                        offset_transform=ax.transData, facecolors="none",
+                                        edgecolors=color, linewidths=0.7, zorder=5))
     v = path.vertices[:, list(pos)]
     ax.plot(v[:, 0], v[:, 1], "o", color=color, ms=3, zorder=6)
 
@@ -93,26 +154,54 @@ def _endpoints(ax, problem):
     ax.plot(*g, "*", color="#ff7f0e", ms=11, zorder=7, label="goal")
 
 
-def plot_result(result, problem, filename=None, sim=None, title=None, show_tree=True):
-    """Environment, graph, belief tree and solution (and simulated runs if given)."""
+def plot_result(result, problem, filename=None, sim=None, title=None, show_tree=True,
+                nsig: float = 2.0):
+    """Environment, graph, belief tree and solution (and simulated runs if given); for a
+    run without a solution, the graph, the tree and the rejected steps the diagnosis
+    recorded.  Large graphs and trees are drawn in part (the figure says how much)."""
     pl = result.planner_obj
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     draw_environment(ax, problem.environment)
     pos = problem.model.position
+    shown = []
+    handles = []
     if pl is not None:
-        draw_graph(ax, pl.graph, pos)
+        k, n = draw_graph(ax, pl.graph, pos)
+        if k < n:
+            shown.append(f"{k} of {n} edges")
         if show_tree:
-            draw_belief_tree(ax, pl)
+            k, n = draw_belief_tree(ax, pl, nsig)
+            if k < n:
+                shown.append(f"{k} of {n} belief nodes")
+            handles.append(Line2D([], [], color=TREE_COLOR, lw=0.8, marker="o", mfc="none",
+                                  ls="none", ms=8, label=f"belief node: {nsig:g}-sigma ellipse "
+                                  "of position block of P (state cov.)"))
     if sim is not None:
         draw_simulation(ax, sim, pos)
     if result.path is not None:
-        draw_plan(ax, result.path, pos)
+        draw_plan(ax, result.path, pos, nsig)
+        handles.append(Line2D([], [], color="#2ca02c", lw=0.8, marker="o", mfc="none",
+                              ls="none", ms=8, label=f"plan: {nsig:g}-sigma ellipse of "
+                              "predicted P (position), every 5 steps"))
+    diag = getattr(result, "diagnosis", None)
+    if diag is not None:
+        draw_rejections(ax, diag)
     _endpoints(ax, problem)
     if title is None:
-        cost = "none" if result.best_cost is None else f"{result.best_cost:.2f}"
-        title = f"{problem.name}: {result.planner.upper()}, seed {result.seed}, cost {cost}"
+        if result.path is None:
+            first = diag.findings[0]["code"].replace("_", " ") if diag and diag.findings else ""
+            title = (f"{problem.name}: {result.planner.upper()}, seed {result.seed}: NO "
+                     f"SOLUTION" + (f" ({first})" if first else ""))
+        else:
+            title = (f"{problem.name}: {result.planner.upper()}, seed {result.seed}, "
+                     f"cost {result.best_cost:.2f}")
     ax.set_title(title, fontsize=9)
-    ax.legend(loc="upper right", fontsize=7)
+    if shown:
+        ax.text(0.01, 0.01, "showing " + ", ".join(shown), transform=ax.transAxes,
+                fontsize=7, ha="left", va="bottom", color="0.2",
+                bbox={"facecolor": "white", "alpha": 0.7, "lw": 0}, zorder=9)
+    h, _ = ax.get_legend_handles_labels()
+    ax.legend(handles=h + handles, loc="upper right", fontsize=6)
     fig.tight_layout()
     if filename is not None:
         fig.savefig(filename, dpi=150)
