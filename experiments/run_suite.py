@@ -32,6 +32,7 @@ import argparse
 import math
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import time
@@ -269,8 +270,8 @@ def main(argv=None) -> int:
         for p in planners:
             rows.append(row(stem, p, [r for r in recs if r.get("planner") == p],
                             args.validate))
-    cmd = "python experiments/run_suite.py " + " ".join(argv if argv is not None
-                                                       else sys.argv[1:])
+    cmd = "python experiments/run_suite.py " + shlex.join(argv if argv is not None
+                                                         else sys.argv[1:])
     bbt_rows = [r for r in rows if r["planner"] == "bbt"]
     need = math.ceil(0.8 * len(seeds))
     passed = sum(r["solved"] >= need and r["valid"] is not False for r in bbt_rows)
