@@ -126,7 +126,7 @@ def _dynamics(model):
     if f is not None and lin is not None:
         return f, lin
     A, B = getattr(model, "A", None), getattr(model, "B", None)
-    if A is None or B is None or not getattr(model, "is_linear", False):
+    if A is None or B is None or not model.is_linear:
         raise SteeringError(
             "the casadi backend needs a symbolic model (bbt.plugins.models.symbolic.SymbolicModel, "
             f"with casadi_f and linearize) or a linear model with A, B; got "
@@ -267,7 +267,7 @@ class CasadiSteering:
             raise SteeringError(f"ipopt_options must be a table/dict, got {ipopt_options!r}")
         self.ipopt_options = dict(ipopt_options or {})
         self._pos = list(model.position)
-        self._angles = list(getattr(model, "angle_indices", ()) or ())
+        self._angles = list(model.angle_indices)
         self._cache: dict[int, tuple] = {}
         # Linear models: the horizon comes from the closed form's optimal rule and the policy
         # is the steady-state LQR gain, so that the same problem gives the same edges (and
@@ -275,7 +275,7 @@ class CasadiSteering:
         # rule above and time-varying LQR along the nominal.
         if gains not in ("auto", "lqr", "tvlqr"):
             raise SteeringError(f"gains must be 'auto', 'lqr' or 'tvlqr', got {gains!r}")
-        linear = bool(getattr(model, "is_linear", False)) and hasattr(model, "A")
+        linear = bool(model.is_linear) and hasattr(model, "A")
         if gains == "lqr" and not linear:
             raise SteeringError("gains = 'lqr' needs a linear model")
         self.gains = ("lqr" if linear else "tvlqr") if gains == "auto" else gains

@@ -167,7 +167,7 @@ class _Flaky:
 
     def __init__(self, inner):
         self.inner = inner
-        self.capabilities = inner.capabilities
+        self.capabilities = inner.capabilities - {"batched"}   # no connect_many here
         self.name = "flaky"
         self.calls = 0
 

@@ -215,7 +215,7 @@ def steady_state_covariance(model, noise_std: float, max_iter: int = 200_000,
 
     Solved with :func:`scipy.linalg.solve_discrete_are` (the a-priori covariance), else by
     iterating the recursion from 0 (monotonically up to the steady state)."""
-    if not getattr(model, "is_linear", False) or getattr(model, "A", None) is None:
+    if not model.is_linear or getattr(model, "A", None) is None:
         return None
     A = np.asarray(model.A, float)
     G = np.asarray(model.G, float)
@@ -254,7 +254,7 @@ def estimation_sequence(model, Pt0: np.ndarray, noise_std: float, max_steps: int
     arrives with (``P = P^ + P~ >= P~``).  At most ``keep`` steps are returned (the first
     ones, then spread out), and the steady state as ``N = inf`` when the recursion settles;
     ``None`` for a model that is not linear."""
-    if not getattr(model, "is_linear", False) or getattr(model, "A", None) is None:
+    if not model.is_linear or getattr(model, "A", None) is None:
         return None
     A, G, C = (np.asarray(model.A, float), np.asarray(model.G, float),
                np.asarray(model.C, float))
@@ -532,9 +532,9 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
     # -- the goal belief at best -----------------------------------------------------------
     seq = estimation_sequence(model, problem.Pt0, best_std)
     if not seq:
-        why = ("is nonlinear" if not getattr(model, "is_linear", False)
+        why = ("is nonlinear" if not model.is_linear
                else "has no bounded covariance")
-        add(Finding("ok", "goal_best", f"the {getattr(model, 'name', 'model')} model {why}: "
+        add(Finding("ok", "goal_best", f"the {model.name} model {why}: "
                     "the goal belief at best is not computed (goal probes skipped)"))
         return rep
     steps = np.array([k for k, _ in seq])

@@ -210,7 +210,7 @@ def _summary(result, problem, sim=None) -> str:
                      f" (delta {problem.delta})")
     if result.note:
         lines.append(f"  note: {result.note}")
-    if getattr(result, "diagnosis", None) is not None:
+    if result.diagnosis is not None:
         lines.append("  diagnosis:\n" + result.diagnosis.text(indent="    "))
     if result.stop_reason:
         lines.append(f"  stopped by: {result.stop_reason.replace('_', ' ')}")

@@ -144,7 +144,7 @@ def draw_simulation(ax, sim, pos=(0, 1), max_runs: int = 100) -> None:
 
 def _endpoints(ax, problem):
     pos = list(problem.model.position)
-    region = getattr(problem.goal, "region", None)
+    region = problem.goal.region
     if region is not None:
         ax.add_patch(MplPolygon(np.asarray(region.exterior.coords), closed=True,
                                 facecolor="#fdd0a2", edgecolor="#e6550d", alpha=0.5, lw=1.0,
@@ -183,7 +183,7 @@ def plot_result(result, problem, filename=None, sim=None, title=None, show_tree=
         handles.append(Line2D([], [], color="#2ca02c", lw=0.8, marker="o", mfc="none",
                               ls="none", ms=8, label=f"plan: {nsig:g}-sigma ellipse of "
                               "predicted P (position), every 5 steps"))
-    diag = getattr(result, "diagnosis", None)
+    diag = result.diagnosis
     if diag is not None:
         draw_rejections(ax, diag)
     _endpoints(ax, problem)

@@ -146,7 +146,7 @@ def _radius(pl) -> dict:
     low = np.asarray(pl.problem.sample_low, float)
     high = np.asarray(pl.problem.sample_high, float)
     dims = np.flatnonzero(high > low)
-    d = max(int(getattr(g.sampler, "dim", len(dims))), 1)
+    d = max(int(g.sampler.dim), 1)
     r_gamma = g.gamma * (math.log(n) / n) ** (1.0 / d)
     r = min(r_gamma, g.max_radius)
     w = g.nn.w[dims] if len(g.nn.w) == len(low) else np.ones(len(dims))
@@ -229,7 +229,7 @@ def diagnose(pl) -> Diagnosis:
 
 def _diagnose(pl) -> Diagnosis:
     g, prob = pl.graph, pl.problem
-    log: RejectionLog | None = getattr(pl.stats, "log", None)
+    log: RejectionLog | None = pl.stats.log
     delta = float(pl.chance.delta)
     F: list[dict] = []
     S: list[tuple[int, str]] = []   # (priority, suggestion)

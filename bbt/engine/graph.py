@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.base.protocols import Capability
 from bbt.engine import instrument as _instr
 from bbt.engine.nearest import NearestNeighbors
 from bbt.engine.propagation import EdgeData
@@ -93,7 +94,7 @@ class Graph:
         self.max_radius = float(max_radius)
         self.max_neighbors = None if max_neighbors is None else int(max_neighbors)
         self.nn = NearestNeighbors(model.n, metric_weights,
-                                   angles=getattr(model, "angle_indices", ()) or ())
+                                   angles=model.angle_indices)
         self.states: list[np.ndarray] = []
         self.out: list[list[int]] = []
         self.edges: list[GraphEdge] = []
@@ -122,7 +123,8 @@ class Graph:
         out = [None] * len(pairs)
         edges, idx = [], []
         batched = None
-        many = getattr(self.steering, "connect_many", None)
+        many = (self.steering.connect_many
+                if Capability.BATCHED in self.steering.capabilities else None)
         if many is not None and len(pairs) > 1:
             try:
                 batched = many(pairs)
@@ -158,7 +160,7 @@ class Graph:
         clear = np.split(self.env.clearance(P), splits)
         std = np.split(self.env.sensing_std(P), splits)
         depth = np.split(self.env.sensing_depth(P), splits)
-        ti_cap = "time_invariant_gains" in getattr(self.steering, "capabilities", ())
+        ti_cap = Capability.TIME_INVARIANT_GAINS in self.steering.capabilities
         out_var = float(self.env.default_noise_std) ** 2
         for j, k in enumerate(keep):
             edge = edges[k]

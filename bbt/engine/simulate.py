@@ -205,7 +205,7 @@ def _cov_ratio(S: np.ndarray, M: np.ndarray, runs: int, alpha: float):
 
 
 def _wrap_errors(model, err: np.ndarray) -> np.ndarray:
-    ang = getattr(model, "angle_indices", None)
+    ang = model.angle_indices
     if ang:
         err = err.copy()
         for i in ang:
@@ -238,7 +238,7 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
     traj[:, 0] = x
     est_err = np.empty((runs, N + 1, n))
     est_err[:, 0] = xerr - xhat
-    linear = getattr(model, "is_linear", True)
+    linear = model.is_linear
     step_dt = not linear and _takes_dt(model)   # per-step durations (short last Dubins step)
     GG = model.G @ model.G.T
     eye = np.eye(ny)
