@@ -58,10 +58,12 @@ def _validation_hook(problem, runs: int, extras: dict):
 
     def on_plan(spec, seed, result):
         extra = {"stop_reason": None if result.stop_reason is None else str(result.stop_reason)}
-        diagnosis = getattr(result, "diagnosis", None)
-        if diagnosis is not None:
-            extra["diagnosis"] = diagnosis if isinstance(diagnosis, str | dict | list) \
-                else str(diagnosis)
+        if result.diagnosis is not None:
+            # the first finding (the likeliest cause) and the first suggestion
+            d = result.diagnosis.to_dict()
+            parts = [f["text"] for f in d.get("findings", [])[:1]]
+            parts += [f"try: {t}" for t in d.get("suggestions", [])[:1]]
+            extra["diagnosis"] = " / ".join(parts)
         if not result:      # what the graph looked like when the run ended
             st = result.stats
             rej = ", ".join(f"{k} {v}" for k, v in sorted(
@@ -135,7 +137,7 @@ def _median(values):
     return m if math.isfinite(m) else None
 
 
-def _short(text, n=90):
+def _short(text, n=160):
     text = " ".join(str(text).split())
     return text if len(text) <= n else text[: n - 3] + "..."
 

@@ -32,21 +32,24 @@ __all__ = ["BeliefNode", "BeliefTree", "loewner_leq", "loewner_leq_batch", "domi
 SKIPPED, DOMINATED, ADDED = 0, 1, 2
 
 
-def loewner_leq(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0, tol: float = 1e-10) -> bool:
-    """True when ``X <= Y + epsilon I`` in the Loewner order (up to ``tol`` relative)."""
-    return bool(loewner_leq_batch(X[None], Y[None], epsilon, tol)[0])
+def loewner_leq(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0, tol: float = 1e-10,
+                rel: float = 0.0) -> bool:
+    """True when ``X <= Y + (epsilon + rel s) I`` in the Loewner order (up to ``tol``
+    relative; ``s`` the largest diagonal entry of the pair)."""
+    return bool(loewner_leq_batch(X[None], Y[None], epsilon, tol, rel)[0])
 
 
 def loewner_leq_batch(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0,
-                      tol: float = 1e-10) -> np.ndarray:
-    """``X[i] <= Y[i] + epsilon I`` for stacks of matrices (k, n, n) -> (k,) bool.
+                      tol: float = 1e-10, rel: float = 0.0) -> np.ndarray:
+    """``X[i] <= Y[i] + (epsilon + rel s_i) I`` for stacks of matrices (k, n, n) -> (k,) bool,
+    ``s_i`` the largest absolute diagonal entry of ``X[i]`` and ``Y[i]``.
 
     The diagonal (a necessary condition) is tested first; eigenvalues only where it passes.
     """
     D = Y - X
     dX = np.abs(np.diagonal(X, axis1=1, axis2=2)).max(axis=1)
     dY = np.abs(np.diagonal(Y, axis1=1, axis2=2)).max(axis=1)
-    slack = epsilon + tol * np.maximum(np.maximum(dX, dY), 1e-300)
+    slack = epsilon + max(tol, rel) * np.maximum(np.maximum(dX, dY), 1e-300)
     ok = (np.diagonal(D, axis1=1, axis2=2) >= -slack[:, None]).all(axis=1)
     idx = np.flatnonzero(ok)
     if idx.size:
@@ -54,14 +57,16 @@ def loewner_leq_batch(X: np.ndarray, Y: np.ndarray, epsilon: float = 0.0,
     return ok
 
 
-def dominates(a: BeliefNode, b: BeliefNode, epsilon: float = 0.0, tol: float = 1e-10) -> bool:
+def dominates(a: BeliefNode, b: BeliefNode, epsilon: float = 0.0, tol: float = 1e-10,
+              rel: float = 0.0) -> bool:
     """True when node ``a`` dominates node ``b`` (cost, P and P~ all no larger)."""
     if a.cost > b.cost + tol * max(abs(b.cost), 1.0):
         return False
-    return loewner_leq(a.P, b.P, epsilon, tol) and loewner_leq(a.Pt, b.Pt, epsilon, tol)
+    return (loewner_leq(a.P, b.P, epsilon, tol, rel)
+            and loewner_leq(a.Pt, b.Pt, epsilon, tol, rel))
 
 
-def pairwise_relations(c, P, Pt, costs, Ps, Pts, epsilon=0.0, tol=1e-10):
+def pairwise_relations(c, P, Pt, costs, Ps, Pts, epsilon=0.0, tol=1e-10, rel=0.0):
     """Both dominance relations for aligned stacks of node pairs ``(a_k, b_k)``.
 
     ``c, P, Pt`` describe the nodes ``a_k`` ((k,), (k, n, n), (k, n, n), or broadcastable),
@@ -69,7 +74,8 @@ def pairwise_relations(c, P, Pt, costs, Ps, Pts, epsilon=0.0, tol=1e-10):
     ``D = P - Ps``, ``b`` dominates ``a`` iff ``lambda_min(D) >= -slack`` and ``a`` dominates
     ``b`` iff ``lambda_max(D) <= slack`` (likewise for ``Pt``), so one batched eigenvalue call
     on the pairs that pass the cost and diagonal tests decides both.  The slack is
-    ``epsilon + tol * max|diag|`` of the pair, the cost tolerance ``tol * max(|cost|, 1)``.
+    ``epsilon + max(tol, rel) * max|diag|`` of the pair (``rel``: the relative tolerance,
+    the same on a 1 m and a 100 m map), the cost tolerance ``tol * max(|cost|, 1)``.
     """
     c = np.asarray(c, dtype=float)
     costs = np.asarray(costs, dtype=float)
@@ -85,8 +91,9 @@ def pairwise_relations(c, P, Pt, costs, Ps, Pts, epsilon=0.0, tol=1e-10):
     def scale(X):
         return np.abs(np.diagonal(X, axis1=-2, axis2=-1)).max(-1)
 
-    sP = epsilon + tol * np.maximum(np.maximum(scale(Ps), scale(P)), 1e-300)
-    sT = epsilon + tol * np.maximum(np.maximum(scale(Pts), scale(Pt)), 1e-300)
+    ctol = max(tol, rel)
+    sP = epsilon + ctol * np.maximum(np.maximum(scale(Ps), scale(P)), 1e-300)
+    sT = epsilon + ctol * np.maximum(np.maximum(scale(Pts), scale(Pt)), 1e-300)
     sP = np.broadcast_to(sP, theirs.shape)
     sT = np.broadcast_to(sT, theirs.shape)
     theirs &= (dP >= -sP[:, None]).all(1) & (dT >= -sT[:, None]).all(1)
@@ -140,9 +147,13 @@ class BeliefTree:
     ablation that shows why the partial order matters.
     """
 
-    def __init__(self, epsilon: float = 0.0, tol: float = 1e-10, order: str = "partial") -> None:
+    def __init__(self, epsilon: float = 0.0, tol: float = 1e-10, order: str = "partial",
+                 rel: float = 0.0) -> None:
         if epsilon < 0 or not np.isfinite(epsilon):
             raise ValueError(f"epsilon must be a finite number >= 0, got {epsilon}")
+        if rel < 0 or not np.isfinite(rel):
+            raise ValueError(f"rel must be a finite number >= 0, got {rel}")
+        self.rel = float(rel)
         if order not in ("partial", "cost"):
             raise ValueError(f"order must be 'partial' or 'cost', got {order!r}")
         self.order = order
@@ -257,10 +268,10 @@ class BeliefTree:
                 rels.append((b_dom, ~b_dom))
             else:
                 rel = _kernels.pairwise_relations(costs, Ps, Pts, cb, Pb, Ptb, eps, tol,
-                                                  ia=ia, ib=ib)
+                                                  ia=ia, ib=ib, rel=self.rel)
                 if rel is None:
                     rel = pairwise_relations(costs[ia], Ps[ia], Pts[ia], cb[ib], Pb[ib],
-                                             Ptb[ib], eps, tol)
+                                             Ptb[ib], eps, tol, self.rel)
                 rels.append(rel)
         (bm, am), (bc_, ac_) = rels
 

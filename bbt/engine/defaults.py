@@ -114,9 +114,16 @@ def k_rrg(n: int, d: int) -> int:
     return max(2, math.ceil(math.e * (1.0 + 1.0 / d) * math.log(max(n, 2))))
 
 
-def derive_planner(settings: dict, scale: ProblemScale) -> dict[str, tuple]:
-    """Values (with their rule) for the engine parameters left unset in ``settings``."""
+def derive_planner(settings: dict, scale: ProblemScale, given=()) -> dict[str, tuple]:
+    """Values (with their rule) for the engine parameters left unset in ``settings``
+    (``given``: the keys the user set)."""
     out = {}
+    if "epsilon_rel" in settings and settings["epsilon_rel"] is None:
+        if "epsilon" in given:
+            out["epsilon_rel"] = (0.0, "0: planner.epsilon is set (an absolute tolerance)")
+        else:
+            out["epsilon_rel"] = (RELATIVE_EPSILON, f"{RELATIVE_EPSILON:g} of the pair's "
+                                                    "largest variance")
     if settings.get("gamma") is None:
         g = 1.5 * rrg_gamma(scale.dims, scale.free_measure)
         out["gamma"] = (g, f"1.5 gamma*_RRG (d = {scale.dims}, mu(X_free) = "

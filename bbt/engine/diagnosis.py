@@ -156,7 +156,7 @@ def _radius(pl) -> dict:
     ball = math.pi ** (d / 2) / math.gamma(d / 2 + 1)
     nv = len(g.states)
     # the radius that holds max_neighbors vertices on average (uniform samples)
-    needed = ((g.max_neighbors * vol / (max(nv, 1) * ball)) ** (1.0 / d)) if vol > 0 else r
+    needed = ((g.neighbor_cap() * vol / (max(nv, 1) * ball)) ** (1.0 / d)) if vol > 0 else r
     expected = nv * ball * r ** d / vol if vol > 0 else float("inf")
     return {"radius": r, "binding": "max_radius" if g.max_radius <= r_gamma else "gamma",
             "r_gamma": r_gamma, "extent": extent, "needed": needed,
@@ -174,8 +174,8 @@ def _radius_suggestion(pl, rad: dict) -> str:
     g = pl.graph
     if rad["binding"] == "max_radius":
         return (f"planner.max_radius = {need:.2g} (now {_g(g.max_radius)}; about "
-                f"planner.max_neighbors = {g.max_neighbors} of the {len(g.states)} vertices "
-                "within it on average)")
+                f"{g.neighbor_cap()} neighbours (planner.max_neighbors) of the "
+                f"{len(g.states)} vertices within it on average)")
     gamma = g.gamma * need / rad["r_gamma"]
     s = f"planner.gamma = {gamma:.3g} (now {_g(g.gamma)}; radius {_g(rad['radius'])} -> {need:.2g})"
     if g.max_radius < need:
@@ -253,7 +253,7 @@ def _diagnose(pl) -> Diagnosis:
             continue
         u, dist = _nearest(pl, v)
         near = [] if u is None else [int(w) for w in g.nn.within(g.states[v], np.inf)
-                                     if w != v][:g.max_neighbors]
+                                     if w != v][:g.neighbor_cap()]
         pairs = ([(g.states[v], g.states[w]) for w in near] if which == "start"
                  else [(g.states[w], g.states[v]) for w in near])
         why = _why_not(pl, pairs) if pairs else Counter()

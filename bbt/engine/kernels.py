@@ -365,7 +365,7 @@ def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled
 _shifted_pd_jit = _njit(_shifted_pd)
 
 
-def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol):  # pragma: no cover
+def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # pragma: no cover
     """Compiled twin of :func:`bbt.engine.belief.pairwise_relations` for the pairs
     ``(a, b) = (node ia[p] of (c, P, Pt), node ib[p] of (cb, Pb, Ptb))``, indexed so that
     nothing is gathered: the same cost, diagonal and slack tests; the Loewner tests
@@ -394,8 +394,8 @@ def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol):  # pragma:
             sb = max(sb, abs(Pb[w, a, a]))
             ta = max(ta, abs(Pt[u, a, a]))
             tb = max(tb, abs(Ptb[w, a, a]))
-        sP = epsilon + tol * max(max(sb, sa), 1e-300)
-        sT = epsilon + tol * max(max(tb, ta), 1e-300)
+        sP = epsilon + ctol * max(max(sb, sa), 1e-300)
+        sT = epsilon + ctol * max(max(tb, ta), 1e-300)
         for a in range(n):
             dp = P[u, a, a] - Pb[w, a, a]
             dt = Pt[u, a, a] - Ptb[w, a, a]
@@ -421,9 +421,10 @@ def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol):  # pragma:
 _pairwise_relations_jit = _njit(_pairwise_relations)
 
 
-def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None):
+def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None, rel=0.0):
     """Compiled ``(b_dom_a, a_dom_b)`` for the pairs ``(ia[p], ib[p])`` (default: aligned
-    stacks, ``ia = ib = arange``), or None without Numba."""
+    stacks, ``ia = ib = arange``), or None without Numba.  ``rel``: the relative part of the
+    covariance slack (see :func:`bbt.engine.belief.pairwise_relations`)."""
     if _off() or _pairwise_relations_jit is None:
         return None
     if ia is None:
@@ -433,7 +434,7 @@ def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None):
         np.ascontiguousarray(Pt, dtype=float), np.asarray(ia, dtype=np.int64),
         np.ascontiguousarray(cb, dtype=float), np.ascontiguousarray(Pb, dtype=float),
         np.ascontiguousarray(Ptb, dtype=float), np.asarray(ib, dtype=np.int64),
-        float(epsilon), float(tol))
+        float(epsilon), float(tol), float(max(tol, rel)))
 
 
 def _box_clearance(x, y, xmin, xmax, ymin, ymax, boxes):  # pragma: no cover - compiled
@@ -560,6 +561,6 @@ def warm_up() -> None:
                1.0, True, 0, 1, e[0], e[0], e[0], e[0])
     eye = np.eye(2)[None]
     idx = np.zeros(1, np.int64)
-    _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10)
+    _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)

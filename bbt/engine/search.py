@@ -67,6 +67,9 @@ ENGINE_PARAMS = (
           ge=1, derived="k_RRG(n) = ceil(e (1 + 1/d) log n)"),
     Param("epsilon", "float", None, "relaxation of the partial order, a covariance (0: the "
           "exact order of Bry & Roy)", ge=0, derived="4e-3 x the covariance scale"),
+    Param("epsilon_rel", "float", None, "relative relaxation of the partial order: the "
+          "slack is epsilon + epsilon_rel x the pair's largest variance", ge=0,
+          derived="0 when epsilon is set, else 4e-3"),
     Param("order", "str", "partial", "dominance: partial order on (cost, P, P~), or cost "
           "only (ablation)", choices=("partial", "cost")),
     Param("metric_weights", "vector", None, "per-state weights of the nearest-neighbour "
@@ -154,7 +157,7 @@ class BeliefPlanner:
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)
-        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order)
+        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel)
         self.prop = Propagator(self.model, self.R, self.chance,
                                margin_sigma=problem.sensing_margin)
         self.stats = RunStats()
@@ -188,7 +191,7 @@ class BeliefPlanner:
         method = self.method
         values = dict(self._declared)
         self.scale = defaults.problem_scale(self.problem, values.get("metric_weights"))
-        derived = defaults.derive_planner(values, self.scale)
+        derived = defaults.derive_planner(values, self.scale, given=self._given)
         prov: dict[str, dict] = {}
         for k, v in values.items():
             if k in derived:
