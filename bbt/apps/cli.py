@@ -1,5 +1,5 @@
 """Command line: ``bbt plan``, ``bbt simulate``, ``bbt compare``, ``bbt bench``,
-``bbt plugins``, ``bbt check``, ``bbt demo`` (also ``python -m bbt``).
+``bbt plugins``, ``bbt check``, ``bbt report``, ``bbt demo`` (also ``python -m bbt``).
 
 The choices of ``--planner`` / ``--planners`` and the keys ``--set`` accepts come from the
 plugin registries (:mod:`bbt.base.registry`).  Exit codes: 0 solved, 1 no solution within
@@ -71,6 +71,9 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a problem-file key, e.g. --set chance.delta=0.1")
     pp.add_argument("--json", type=Path, default=None, metavar="FILE", help="write results")
+    pp.add_argument("--tree", action="store_true",
+                    help="with --json / --save: add the map, graph, belief nodes and search "
+                         "progress (capped) that bbt report draws")
     pp.add_argument("--save", type=Path, default=None, metavar="PLAN",
                     help="write an executable plan file (for bbt simulate)")
     pp.add_argument("--plot", type=Path, default=None, metavar="FILE", help="write a figure")
@@ -166,6 +169,15 @@ def _parser() -> argparse.ArgumentParser:
     pk.add_argument("--json", type=Path, default=None, metavar="FILE",
                     help="write the findings and settings")
 
+    pr = sub.add_parser("report", help="one self-contained HTML page (plotly, opens offline) "
+                        "for plan results and compare folders")
+    pr.add_argument("paths", nargs="+", type=Path, metavar="PATH",
+                    help="a bbt plan --json result (best with --tree), a plan file (bbt plan "
+                         "--save) or a bbt compare output folder; one section each")
+    pr.add_argument("--out", type=Path, default=Path("report.html"), metavar="FILE",
+                    help="the page to write (default report.html)")
+    pr.add_argument("--title", default=None, help="page title")
+
     pd = sub.add_parser("demo", help="plan the built-in example (env1) and write figures")
     pd.add_argument("--out", type=Path, default=Path("bbt-demo"), help="output folder")
     pd.add_argument("--seed", type=_nonneg_int, default=0)
@@ -238,6 +250,16 @@ def _settings_text(result) -> str:
     return "\n".join(lines)
 
 
+def _validation_doc(sim, problem, runs: bool) -> dict:
+    """``sim.summary()``, with a sample of the runs (``runs_sample``) for bbt report."""
+    doc = sim.summary()
+    if runs:
+        from bbt.engine.export import simulation_block
+
+        doc["runs_sample"] = simulation_block(sim, problem.model.position)
+    return doc
+
+
 def _run_plan(args) -> int:
     from bbt.api import plan
     from bbt.apps.config import apply_overrides, parse_toml, problem_from_dict
@@ -267,12 +289,12 @@ def _run_plan(args) -> int:
     for w in result.warnings:
         print(f"bbt: warning: {w}", file=sys.stderr)
     if args.json is not None:
-        doc = result.to_dict()
+        doc = result.to_dict(tree=args.tree)
         doc["problem"] = problem.name
         doc["config"] = str(args.config)
         if sim is not None:
-            doc["validation"] = sim.summary()
-        _atomic_write(args.json, json.dumps(doc, indent=1))
+            doc["validation"] = _validation_doc(sim, problem, args.tree)
+        _atomic_write(args.json, json.dumps(doc, indent=1 if not args.tree else None))
     if args.plot is not None:
         from bbt.apps.plotting import plot_result
 
@@ -284,7 +306,9 @@ def _run_plan(args) -> int:
         else:
             from bbt.apps.planfile import save_plan
 
-            save_plan(args.save, result, document, source=str(args.config))
+            save_plan(args.save, result, document, source=str(args.config), tree=args.tree,
+                      validation=None if sim is None else _validation_doc(sim, problem,
+                                                                          args.tree))
     if result.interrupted:
         print("bbt: interrupted; results are those found so far", file=sys.stderr)
     if sim is not None and sim.violated:
@@ -467,6 +491,15 @@ def _run_check(args) -> int:
     return EXIT_BAD_INPUT if report.blocked else EXIT_SOLVED
 
 
+def _run_report(args) -> int:
+    from bbt.apps.report import build_report
+
+    info = build_report(args.paths, args.out, title=args.title)
+    print(f"report written to {info['out']} ({info['bytes'] / 1e6:.1f} MB; sections: "
+          f"{', '.join(info['sections'])})")
+    return EXIT_SOLVED
+
+
 def _run_plugins(args) -> int:
     from bbt.apps.plugins_doc import plugins_markdown, plugins_text
 
@@ -483,7 +516,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     commands = {"plan": _run_plan, "demo": _run_demo, "simulate": _run_simulate,
                 "bench": _run_bench, "compare": _run_compare, "plugins": _run_plugins,
-                "check": _run_check}
+                "check": _run_check, "report": _run_report}
     try:
         if args.command in commands:
             return commands[args.command](args)

@@ -37,8 +37,12 @@ _ARRAYS = ("vertices", "states", "controls", "gains", "kalman_gains", "noise_std
            "Pt", "probs")
 
 
-def save_plan(path: str | Path, result, problem_doc: dict, source: str = "") -> dict:
-    """Save ``result`` (a solved :class:`bbt.engine.result.PlanResult`) and its problem document."""
+def save_plan(path: str | Path, result, problem_doc: dict, source: str = "", tree=False,
+              validation: dict | None = None) -> dict:
+    """Save ``result`` (a solved :class:`bbt.engine.result.PlanResult`) and its problem document.
+
+    ``tree=True`` adds the result's ``tree`` block (for ``bbt report``) and ``validation``
+    a closed-loop validation summary to ``result``."""
     if result.path is None:
         raise ValueError("there is no plan to save: the run found no solution")
     p: PlanPath = result.path
@@ -55,9 +59,11 @@ def save_plan(path: str | Path, result, problem_doc: dict, source: str = "") -> 
         "problem": problem_doc,
         "planner": result.planner,
         "seed": result.seed,
-        "result": {k: v for k, v in result.to_dict().items() if k != "path"},
+        "result": {k: v for k, v in result.to_dict(tree=tree).items() if k != "path"},
         "plan": plan,
     }
+    if validation is not None:
+        doc["result"]["validation"] = validation
     write_json_atomic(path, doc)
     return doc
 

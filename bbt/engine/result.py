@@ -102,7 +102,7 @@ class PlanResult:
             diagnosis=diagnosis,
         )
 
-    def to_dict(self) -> dict:
+    def to_dict(self, tree: bool | dict = False) -> dict:
         """The ``--json`` document of ``bbt plan`` (its fields are listed in the README,
         "The --json document"): ``status``, ``planner``, ``seed``, ``first_solution_time_s``,
         ``first_solution_propagations``, ``best_cost``, ``elapsed_s``, ``interrupted``,
@@ -112,7 +112,9 @@ class PlanResult:
         ``enters_information_region``), ``note`` when there is one and ``diagnosis``
         (None when solved, else ``findings`` -- each with a ``code`` and a ``text`` --
         and ``suggestions``, see :mod:`bbt.engine.diagnosis`); the CLI adds
-        ``problem``, ``config`` and, with ``--validate``, ``validation``."""
+        ``problem``, ``config`` and, with ``--validate``, ``validation``.  ``tree=True`` (or
+        a dict of caps) adds ``tree``: the map, graph, belief nodes and progress marks the
+        HTML report draws (:func:`bbt.engine.export.tree_block`)."""
         d = {
             "status": self.status.value,
             "planner": self.planner,
@@ -139,12 +141,18 @@ class PlanResult:
                 "nominal": p.states.tolist(),
                 "controls": p.controls.tolist(),
                 "max_collision_probability": p.max_collision_probability,
+                "probs": p.probs.tolist(),
                 "cost": p.cost,
                 "final_cov": p.P[-1].tolist(),
                 "goal_probability": p.goal_probability,
                 "enters_information_region": bool(np.any(p.noise_std < p.noise_std.max()))
                 if len(p.noise_std) else False,
             }
+        if tree and self.planner_obj is not None:
+            from bbt.engine.export import tree_block
+
+            caps = tree if isinstance(tree, dict) else {}
+            d["tree"] = tree_block(self.planner_obj, self.path, elapsed_s=self.elapsed_s, **caps)
         return d
 
 

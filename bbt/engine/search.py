@@ -55,6 +55,9 @@ class RunStats:
     expansions: int = 0
     batches: int = 0
     log: RejectionLog = field(default_factory=RejectionLog)   # for the diagnosis
+    # (belief nodes created, vertices, edges, elapsed s) at every report(): the progress
+    # the HTML report replays (bbt.engine.export)
+    marks: list = field(default_factory=list)
 
 
 #: The engine's parameters, shared by every planner built on :class:`BeliefPlanner`.
@@ -372,6 +375,8 @@ class BeliefPlanner:
     def report(self) -> None:
         """Hand a progress snapshot to the ``progress`` callback (after each batch/sample)."""
         _instr.event("report", self)
+        self.stats.marks.append((len(self.tree.nodes), len(self.graph.states),
+                                 len(self.graph.edges), self.elapsed()))
         if self.progress is not None:
             self.progress({
                 "elapsed_s": self.elapsed(), "samples": self.graph.samples,
