@@ -145,8 +145,9 @@ def test_progress_line_and_demo(tmp_path, capsys):
     assert code == 0
     out = capsys.readouterr().out
     assert "solved" in out and str(tmp_path / "demo") in out
-    for name in ("plan.png", "belief_tree.png", "result.json"):
+    for name in ("plan.png", "belief_tree.png", "result.json", "report.html"):
         assert (tmp_path / "demo" / name).stat().st_size > 1000
+    assert "tree" in json.loads((tmp_path / "demo" / "result.json").read_text())
 
 
 @pytest.mark.parametrize("planner", ["bbt", "informed"])

@@ -426,12 +426,16 @@ def _run_demo(args) -> int:
                 title=f"{problem.name}: plan and {args.validate} closed-loop runs")
     plot_result(result, problem, out / "belief_tree.png", show_tree=True,
                 title=f"{problem.name}: graph and belief tree (2-sigma) at the first solution")
-    doc = result.to_dict()
+    doc = result.to_dict(tree=True)
+    doc["problem"] = problem.name
     if sim is not None:
-        doc["validation"] = sim.summary()
-    _atomic_write(out / "result.json", json.dumps(doc, indent=1))
+        doc["validation"] = _validation_doc(sim, problem, True)
+    _atomic_write(out / "result.json", json.dumps(doc))
+    from bbt.apps.report import build_report
+
+    build_report([out / "result.json"], out / "report.html")
     print(f"figures and results written to {out.resolve()}/ (plan.png, belief_tree.png, "
-          "result.json)")
+          "result.json, report.html)")
     return EXIT_SOLVED if result else EXIT_NO_SOLUTION
 
 
