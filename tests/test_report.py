@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -151,5 +150,9 @@ def test_report_renders_in_headless_chromium(outputs, tmp_path):
     assert gray.std() > 0.05, "the screenshot is blank"
     assert (gray < 0.5).mean() > 0.005, "almost nothing drawn in the screenshot"
     assert r["render_ms"] > 0
-    assert re.match(r"^\d+$", str(r["render_ms"]))
-    shutil.copy(shot, tmp_path / "kept.png")
+    # hover (the goal's belief nodes listed), click (a path highlighted), slider half-way
+    r = render_in_browser(page, browser=browser, timeout=240, selftest=True)
+    assert r["ok"] and r["errors"] == [], r
+    (plan,) = r["selftest"]
+    assert plan["rows"] >= 1 and plan["highlight_points"] > 2, plan
+    assert re.match(r"^ report \d+ / \d+: t = ", plan["label"]), plan

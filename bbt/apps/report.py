@@ -290,7 +290,7 @@ def _chromium(browser: str, args: list[str], url: str, timeout: float):
 
 def render_in_browser(page: str | Path, screenshot: str | Path | None = None,
                       browser: str | None = None, timeout: float = 120.0,
-                      window: tuple[int, int] = (1400, 2400)) -> dict:
+                      window: tuple[int, int] = (1400, 2400), selftest: bool = False) -> dict:
     """Open ``page`` in headless Chromium, read the rendered DOM and optionally save a
     screenshot.
 
@@ -300,13 +300,18 @@ def render_in_browser(page: str | Path, screenshot: str | Path | None = None,
     parsed), ``plots`` (plotly figures in the DOM), ``ids`` (element ids ``bbt-*``),
     ``errors`` (the page's ``#bbt-errors`` entries), ``console_errors`` (the browser log's
     console lines that report an error), ``wall_s`` (the browser's run time, start-up
-    included) and ``screenshot``.
+    included) and ``screenshot``.  ``selftest=True`` opens ``page#selftest``: each plan
+    section then lists the goal vertex's belief nodes (as hovering it does), highlights the
+    first one's path (as clicking it does) and moves the slider half-way, and ``selftest``
+    holds what each section reports (``rows`` listed, ``highlight_points``, the slider's
+    ``label``).
     """
     browser = browser or find_browser()
     if browser is None:
         raise ReportError("no Chromium browser found (" + ", ".join(BROWSERS) + ")")
     url = Path(page).resolve().as_uri()
-    proc, wall = _chromium(browser, ["--dump-dom"], url, timeout)
+    proc, wall = _chromium(browser, ["--dump-dom"], url + ("#selftest" if selftest else ""),
+                           timeout)
     dom = proc.stdout
     ok = re.search(r'<div id="bbt-ok"([^>]*)>', dom)
     attrs = dict(re.findall(r'data-([\w-]+)="([^"]*)"', ok.group(1))) if ok else {}
@@ -319,7 +324,10 @@ def render_in_browser(page: str | Path, screenshot: str | Path | None = None,
            "plots": dom.count("js-plotly-plot"),
            "ids": sorted(set(re.findall(r'id="(bbt-[\w-]+)"', dom))),
            "errors": errors, "console_errors": console, "wall_s": wall,
-           "returncode": proc.returncode, "screenshot": None}
+           "returncode": proc.returncode, "screenshot": None, "selftest": None}
+    st = re.search(r'<div id="bbt-selftest" data-result="([^"]*)"', dom)
+    if st:
+        out["selftest"] = json.loads(html.unescape(st.group(1)))
     if screenshot is not None:
         shot = Path(screenshot).resolve()
         shot.parent.mkdir(parents=True, exist_ok=True)
@@ -387,6 +395,7 @@ var DATA = JSON.parse(document.getElementById("bbt-data").textContent);
 var T_DATA = performance.now();
 var root = document.getElementById("bbt-root");
 var pending = [];
+var SELFTEST = [];      // with #selftest in the URL: hover, click and slider, scripted
 var COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2"];
 var CONFIG = {responsive: false, displaylogo: false};
 
@@ -702,20 +711,22 @@ function planSection(sec, box, idx) {
         fmt(c.t, 2) + " s, " + c.v + " vertices, " + c.e + " edges, " + c.n +
         " nodes created, " + alive + " alive (of the nodes kept)";
     }
-    var busy = false, again = false;
-    function update() {
-      if (busy) { again = true; return; }
-      busy = true;
-      var r = computeDynamic(), idxs = [], upd = {x: [], y: []}, cd = [];
+    var chain = Promise.resolve(), queued = false;
+    function redraw() {
+      var r = computeDynamic(), idxs = [], upd = {x: [], y: []};
       [dyn.graph, dyn.pruned, dyn.alive, dyn.vertices].forEach(function (ti) {
         idxs.push(ti); upd.x.push(r.upd[ti].x); upd.y.push(r.upd[ti].y);
       });
-      Plotly.restyle(mapDiv, upd, idxs).then(function () {
+      return Plotly.restyle(mapDiv, upd, idxs).then(function () {
         return Plotly.restyle(mapDiv, {customdata: [r.upd[dyn.vertices].customdata]},
                               [dyn.vertices]);
-      }).then(function () {
-        setLabel(r.c); busy = false; if (again) { again = false; update(); }
-      });
+      }).then(function () { setLabel(r.c); });
+    }
+    function update() {       // coalesces the slider's events: one redraw at a time
+      if (queued) return chain;
+      queued = true;
+      chain = chain.then(function () { queued = false; return redraw(); });
+      return chain;
     }
     setLabel(current());
     mode.addEventListener("change", function () {
@@ -727,6 +738,17 @@ function planSection(sec, box, idx) {
       if (byOrder) orderN = Math.round(nTotal * (+range.value) / 200);
       else snap = +range.value;
       update();
+    });
+    SELFTEST.push(function () {
+      var rows = nodeRows(1);                 // vertex 1 is the goal
+      if (rows.length) highlight(rows[0]);
+      range.value = Math.floor(M.nodes.length / 2);
+      range.dispatchEvent(new Event("input"));
+      return update().then(function () {
+        var hl = document.getElementById("bbt-map-" + idx).data[dyn.highlight];
+        return {section: idx, rows: side.querySelectorAll("tr.bbt-node").length,
+                highlight_points: hl.x.length, label: label.textContent};
+      });
     });
     var timer = null;
     play.addEventListener("click", function () {
@@ -867,8 +889,23 @@ try {
     if (sec.kind === "plan") planSection(sec, box, i); else sweepSection(sec, box, i);
   });
 } catch (e) { fail(e && e.stack ? e.stack : e); }
+function selftest() {
+  if (location.hash !== "#selftest") return Promise.resolve();
+  return SELFTEST.reduce(function (p, f) {
+    return p.then(function (acc) { return f().then(function (r) { acc.push(r); return acc; }); });
+  }, Promise.resolve([])).then(function (res) {
+    var d = document.createElement("div");
+    d.id = "bbt-selftest";
+    d.setAttribute("data-result", JSON.stringify(res));
+    document.body.appendChild(d);
+  });
+}
+var RENDER_MS = null;
 Promise.all(pending).then(function () {
-  var ms = performance.now();    // since the navigation started: parse, data, figures
+  RENDER_MS = performance.now();    // since the navigation started: parse, data, figures
+  return selftest();
+}).then(function () {
+  var ms = RENDER_MS;
   var ok = document.createElement("div");
   ok.id = errors.length ? "bbt-failed" : "bbt-ok";
   ok.setAttribute("data-render-ms", ms.toFixed(0));
