@@ -27,7 +27,8 @@ def test_env1_loads_into_typed_problem():
     np.testing.assert_allclose(problem.model.G, np.sqrt(0.1) * np.diag([0.03, 0.03, 0.02, 0.02]))
     np.testing.assert_array_equal(problem.model.C, np.eye(4))
     assert problem.delta == 0.01
-    assert pc.planner_params["batch_size"] == 20 and pc.planner == "bbt"
+    assert pc.planner == "bbt" and pc.planner_params["max_radius"] == 2.5
+    assert "batch_size" not in pc.planner_params      # the declared default applies
     assert len(problem.environment.obstacles) == 2
     assert problem.environment.sensing_std(np.array([[5.0, 0.5]]))[0] == 0.01
     assert problem.environment.sensing_std(np.array([[5.0, 3.0]]))[0] == 1.0
