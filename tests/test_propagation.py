@@ -600,3 +600,34 @@ def test_kernel_backend_chosen_by_name_gives_the_same_plan():
     with pytest.raises(ParameterError, match="unknown backend 'cuda'"):
         with kernels.use("cuda"):
             pass
+
+
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not installed")
+def test_compiled_time_varying_recursion_equals_numpy():
+    """Dubins edges (time-varying gains and linearisation, shorter last steps): the compiled
+    per-step kernel gives the NumPy recursion's covariances, costs and decisions."""
+    from pathlib import Path
+
+    from bbt.apps.config import load_problem
+    from bbt.engine import kernels
+    from bbt.engine.propagation import propagate_batch
+    from bbt.plugins.planners import BBT
+
+    problem, method = load_problem(Path(__file__).resolve().parents[1] / "experiments"
+                                   / "dubins.toml")
+    pl = BBT(problem, method, seed=1)
+    pl.graph.batch(30, lambda v: None)
+    edges = [ge.data for ge in pl.graph.edges]
+    assert len(edges) > 20 and any(e.dts is not None for e in edges)
+    rng = np.random.default_rng(0)
+    P0 = np.stack([problem.P0 * rng.uniform(0.2, 3.0) for _ in edges])
+    Pt0 = 0.5 * P0
+    compiled = propagate_batch(pl.prop, P0, Pt0, edges)
+    with kernels.use("numpy"):
+        twin = propagate_batch(pl.prop, P0, Pt0, edges)
+    np.testing.assert_allclose(compiled.P, twin.P, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(compiled.Pt, twin.Pt, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(compiled.cost, twin.cost, rtol=1e-10)
+    np.testing.assert_allclose(compiled.max_prob, twin.max_prob, atol=1e-12)
+    np.testing.assert_array_equal(compiled.reason, twin.reason)

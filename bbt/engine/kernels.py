@@ -18,7 +18,8 @@ import os
 import numpy as np
 
 __all__ = ["ENABLED", "BACKENDS", "box_clearance", "mc_tail_counts", "pairwise_relations",
-           "polylines_hit_boxes", "propagate_time_invariant", "selected", "use", "warm_up"]
+           "polylines_hit_boxes", "propagate_time_invariant", "propagate_time_varying",
+           "selected", "use", "warm_up"]
 
 
 def _numba_wanted() -> bool:
@@ -194,9 +195,10 @@ _congruence_jit = None if numba is None else numba.njit(inline="always")(_congru
 
 
 def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
-                    A, Acl, GG, KRK, n):  # pragma: no cover - compiled
-    """The covariance recursion of :func:`bbt.engine.propagation.propagate_batch` for constant
-    ``A``, ``Acl = A + B K``, ``G G'`` and ``C = I``, pair by pair:
+                    A, Acl, GG, KRK, n, tv):  # pragma: no cover - compiled
+    """The covariance recursion of :func:`bbt.engine.propagation.propagate_batch` for
+    ``A``, ``Acl = A + B K``, ``G G'``, ``K'RK`` given as ``(N, T, n, n)`` stacks (``tv``:
+    per pair and step) or ``(1, 1, n, n)`` (constant), and ``C = I``, pair by pair:
 
         Pm  = A P~ A' + G G'                        (prior error covariance)
         S   = Pm + v I,  P~+ = sym(v S^-1 Pm)       (Kalman update, S^-1 by Cholesky)
@@ -227,13 +229,17 @@ def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_mar
                 Ph[a, b] = P0[i, a, b] - Pt0[i, a, b]
         failed = False
         for k in range(T[i]):
+            if tv:
+                Ak, Aclk, GGk, KRKk = A[i, k], Acl[i, k], GG[i, k], KRK[i, k]
+            else:
+                Ak, Aclk, GGk, KRKk = A[0, 0], Acl[0, 0], GG[0, 0], KRK[0, 0]
             c = 0.0
             for a in range(n):
                 for b in range(n):
-                    c += Ph[a, b] * KRK[b, a]
+                    c += Ph[a, b] * KRKk[b, a]
             fb[i] += c
-            _congruence_jit(A, Pt, GG, tmp, Pm, n)          # Pm = A P~ A' + G G'
-            _congruence_jit(Acl, Ph, zero, tmp, M, n)       # M = Acl P^ Acl'
+            _congruence_jit(Ak, Pt, GGk, tmp, Pm, n)        # Pm = A P~ A' + G G'
+            _congruence_jit(Aclk, Ph, zero, tmp, M, n)      # M = Acl P^ Acl'
             var = noise_var[i, k + 1]
             if use_margin:
                 sa = M[p0, p0] + Pm[p0, p0]
@@ -306,7 +312,7 @@ def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
                   A, Acl, GG, KRK):  # pragma: no cover - compiled
     """:func:`_propagate_core` for any state dimension."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, P0.shape[1])
+                               use_margin, p0, p1, A, Acl, GG, KRK, P0.shape[1], False)
 
 
 def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
@@ -314,11 +320,20 @@ def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_marg
     """:func:`_propagate_core` compiled for n = 4 (the double integrator): the constant
     loop bounds let LLVM unroll the 4x4 products, ~2.7x the generic kernel, same results."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, 4)
+                               use_margin, p0, p1, A, Acl, GG, KRK, 4, False)
+
+
+def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
+                  A, Acl, GG, KRK):  # pragma: no cover - compiled
+    """:func:`_propagate_core` with per-pair, per-step matrices (time-varying gains and
+    linearisations: Dubins, symbolic models)."""
+    return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                               use_margin, p0, p1, A, Acl, GG, KRK, P0.shape[1], True)
 
 
 _propagate_ti_jit = _njit(_propagate_ti)
 _propagate_ti4_jit = _njit(_propagate_ti4)
+_propagate_tv_jit = _njit(_propagate_tv)
 
 
 def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
@@ -332,7 +347,31 @@ def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma
         depth = np.zeros((N, noise_var.shape[1]))
         out_var = np.zeros(N)
     kernel = _propagate_ti4_jit if P0.shape[1] == 4 else _propagate_ti_jit
+    n = P0.shape[1]
+    A, Acl, GG, KRK = (np.asarray(X, dtype=float).reshape(1, 1, n, n)
+                       for X in (A, Acl, GG, KRK))
     return kernel(
+        np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
+        np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
+        np.ascontiguousarray(depth, dtype=float),
+        np.ascontiguousarray(out_var, dtype=float).reshape(N), float(margin_sigma),
+        bool(use_margin), int(pos[0]), int(pos[1]),
+        np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
+        np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
+
+
+def propagate_time_varying(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                           A, Acl, GG, KRK):
+    """Compiled recursion with ``(N, Tmax, n, n)`` per-step matrices (see
+    :func:`_propagate_tv`), or None without Numba."""
+    if _off() or _propagate_tv_jit is None:
+        return None
+    N = P0.shape[0]
+    use_margin = depth is not None
+    if depth is None:
+        depth = np.zeros((N, noise_var.shape[1]))
+        out_var = np.zeros(N)
+    return _propagate_tv_jit(
         np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
         np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
         np.ascontiguousarray(depth, dtype=float),
@@ -555,10 +594,11 @@ def warm_up() -> None:
     _mc_tail_counts_jit(z, z, z + 1, z, z + 1, np.zeros(1, np.int64), np.ones(1, np.int64),
                         z, z, -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)),
                         np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0), 0.0)
-    for kernel, d in ((_propagate_ti_jit, 2), (_propagate_ti4_jit, 4)):
+    for kernel, d in ((_propagate_ti_jit, 2), (_propagate_ti4_jit, 4), (_propagate_tv_jit, 3)):
         e = np.eye(d)[None]
+        e4 = e[None]
         kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
-               1.0, True, 0, 1, e[0], e[0], e[0], e[0])
+               1.0, True, 0, 1, e4, e4, e4, e4)
     eye = np.eye(2)[None]
     idx = np.zeros(1, np.int64)
     _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)

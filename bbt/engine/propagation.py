@@ -254,6 +254,10 @@ def propagate_batch(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
             A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
+    elif tv and c_is_identity and len(prop.pos) == 2:
+        compiled = _kernels.propagate_time_varying(
+            Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
+            out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK)
     ix = np.ix_(prop.pos, prop.pos)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
