@@ -95,7 +95,7 @@ the seeded sampler stream, so a seed still gives a deterministic run.
 
 For the closed-form linear backend (:class:`steering.linear.ClosedFormLinear`, edge cost
 ``dt E_T(a, b) + w T dt`` with ``E_T`` the least energy ``sum u' R u`` reaching ``b`` from
-``a`` in ``T`` steps), :class:`ClosedFormCostBound` is
+``a`` in ``T`` steps), :class:`steering.linear.ClosedFormCostBound` is
 
     lb(a, b) = min( min_{T_min <= T <= T_cap} dt E_T(a, b) + w T dt,  w (T_cap + 1) dt ).
 
