@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -191,16 +189,9 @@ def table(rows: list[dict]) -> str:
 
 
 def _machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (f"{platform.node()}: {cpu}, {os.cpu_count()} CPUs, Python "
-            f"{platform.python_version()}, {platform.system()} {platform.release()}")
+    from bbt.apps.harness.records import machine as _machine_line
+
+    return _machine_line()
 
 
 def _commit() -> str:

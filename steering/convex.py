@@ -201,18 +201,7 @@ class ConvexLinear:
     capabilities = frozenset({Capability.LINEAR, Capability.TIME_INVARIANT_GAINS,
                               Capability.BOUNDS})
     derive_defaults = ClosedFormLinear.derive_defaults   # the same horizon rule
-    params = (
-        Param("time_weight", "float", None, "weight of the duration T*dt in the edge cost "
-              "(Python default 1.0; rest to rest over a distance D with R = r I: single "
-              "integrator, constant speed sqrt(time_weight / r); double integrator, "
-              "duration sqrt(6 D) (r / time_weight)^(1/4), so no fixed speed; see README)",
-              ge=0, derived="a rest-to-rest edge across the near radius takes 20 steps"),
-        Param("horizon", ("int", "str"), "optimal", "steps per edge, or 'optimal' (the "
-              "cost-minimising T in [min_steps, max_steps])", ge=1, choices=("optimal",)),
-        Param("min_steps", "int", None, "shortest horizon", ge=1,
-              derived="the controllability index"),
-        Param("max_steps", "int", None, "longest horizon (Python default 100)", ge=1,
-              derived="3 x 20 steps"),
+    params = ClosedFormLinear.params + (        # the closed form's, plus the bounds
         Param("u_min", ("float", "vector"), None, "lower control bound (scalar or per input)"),
         Param("u_max", ("float", "vector"), None, "upper control bound (scalar or per input)"),
         Param("x_min", ("float", "vector"), None, "lower state bound (scalar or per state)"),

@@ -336,20 +336,14 @@ _propagate_ti4_jit = _njit(_propagate_ti4)
 _propagate_tv_jit = _njit(_propagate_tv)
 
 
-def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
-                             A, Acl, GG, KRK):
-    """Compiled recursion (see :func:`_propagate_ti`), or None without Numba."""
-    if _off() or _propagate_ti_jit is None:
-        return None
+def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                   A, Acl, GG, KRK):
+    """Call a compiled recursion with contiguous float arrays (``depth = None``: no margin)."""
     N = P0.shape[0]
     use_margin = depth is not None
     if depth is None:
         depth = np.zeros((N, noise_var.shape[1]))
         out_var = np.zeros(N)
-    kernel = _propagate_ti4_jit if P0.shape[1] == 4 else _propagate_ti_jit
-    n = P0.shape[1]
-    A, Acl, GG, KRK = (np.asarray(X, dtype=float).reshape(1, 1, n, n)
-                       for X in (A, Acl, GG, KRK))
     return kernel(
         np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
         np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
@@ -360,25 +354,28 @@ def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma
         np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
 
 
+def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                             A, Acl, GG, KRK):
+    """Compiled recursion with constant ``(n, n)`` matrices (see :func:`_propagate_ti`), or
+    None without Numba."""
+    if _off() or _propagate_ti_jit is None:
+        return None
+    n = P0.shape[1]
+    kernel = _propagate_ti4_jit if n == 4 else _propagate_ti_jit
+    A, Acl, GG, KRK = (np.asarray(X, dtype=float).reshape(1, 1, n, n)
+                       for X in (A, Acl, GG, KRK))
+    return _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                          A, Acl, GG, KRK)
+
+
 def propagate_time_varying(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
                            A, Acl, GG, KRK):
     """Compiled recursion with ``(N, Tmax, n, n)`` per-step matrices (see
     :func:`_propagate_tv`), or None without Numba."""
     if _off() or _propagate_tv_jit is None:
         return None
-    N = P0.shape[0]
-    use_margin = depth is not None
-    if depth is None:
-        depth = np.zeros((N, noise_var.shape[1]))
-        out_var = np.zeros(N)
-    return _propagate_tv_jit(
-        np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
-        np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
-        np.ascontiguousarray(depth, dtype=float),
-        np.ascontiguousarray(out_var, dtype=float).reshape(N), float(margin_sigma),
-        bool(use_margin), int(pos[0]), int(pos[1]),
-        np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
-        np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
+    return _run_propagate(_propagate_tv_jit, P0, Pt0, T, noise_var, depth, out_var,
+                          margin_sigma, pos, A, Acl, GG, KRK)
 
 
 def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled

@@ -129,3 +129,20 @@ def json_safe(x: Any):
     if isinstance(x, list | tuple):
         return [json_safe(v) for v in x]
     return x
+
+
+def machine() -> str:
+    """One line naming the machine a benchmark ran on (for the results pages)."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{platform.node()}: {cpu}, {os.cpu_count()} CPUs, Python "
+            f"{platform.python_version()}, {platform.system()} {platform.release()}")
