@@ -103,11 +103,10 @@ class Method:
         ``unlimited``: without a sample budget, ``stop = "exhaust"`` is allowed (the
         planner supplies its derived budget, see :meth:`BeliefPlanner.default_termination`).
         """
-        stop = stop or self.stop
-        samples = self.max_samples if max_samples is None else max_samples
-        if unlimited and samples is None and stop == "exhaust":
-            samples = 10 ** 12 if max_samples is None else max_samples
-        return from_stop(stop, self.time_limit if time_limit is None else time_limit, samples)
+        return from_stop(stop or self.stop,
+                         self.time_limit if time_limit is None else time_limit,
+                         self.max_samples if max_samples is None else max_samples,
+                         require_budget=not unlimited)
 
     # -- factories ---------------------------------------------------------------------------
     def weights(self, problem) -> tuple[np.ndarray, np.ndarray]:

@@ -264,20 +264,23 @@ class AllOf(TerminationCondition):
 
 
 def from_stop(stop: str = "first", time_limit: float | None = None,
-              max_samples: int | None = None) -> TerminationCondition:
+              max_samples: int | None = None, *,
+              require_budget: bool = True) -> TerminationCondition:
     """The CLI's ``--stop`` shorthand as a condition.
 
     ``"first"``: the first solution, or the time limit, or the sample budget with empty
     queues; ``"time"``: run until ``time_limit`` (required); ``"exhaust"``: draw
     ``max_samples`` (required) and search until both queues are empty.  ``time_limit``
-    and ``max_samples`` apply in every mode when set.
+    and ``max_samples`` apply in every mode when set.  ``require_budget=False`` lets
+    ``"exhaust"`` go without a sample budget (its caller supplies one, or a time limit ends
+    the run).
     """
     if stop not in STOP_MODES:
         raise ParameterError(f"stop: must be one of {' | '.join(STOP_MODES)}, got {stop!r}")
     if stop == "time" and time_limit is None:
         raise ParameterError("stop = 'time' needs a time limit (planner.time_limit or "
                              "--time-limit)")
-    if stop == "exhaust" and max_samples is None:
+    if stop == "exhaust" and max_samples is None and require_budget:
         raise ParameterError("stop = 'exhaust' needs a sample budget (planner.max_samples "
                              "or --samples)")
     parts: list[TerminationCondition] = []
