@@ -198,3 +198,35 @@ def test_cli_maps_only_the_error_root_to_exit_2(registered, capsys):
     assert err.strip() == "bbt: error: planner.kind: this input cannot be planned"
     with pytest.raises(ValueError, match="a bug deep inside"):
         main(["plan", str(ENV1), "--planner", "broken", "--quiet"])
+
+
+def test_entry_point_plugins_are_loaded(monkeypatch, tmp_path):
+    """A package outside bbt registers through the ``bbt.plugins`` entry-point group: the
+    registry imports the named module on its first lookup."""
+    import importlib.metadata
+    import sys
+
+    from bbt.base import registry
+
+    mod = tmp_path / "bbt_ep_plugin_demo.py"
+    mod.write_text("from bbt.base.registry import PLANNERS\n"
+                   "from bbt.plugins.planners.rrbt import RRBT\n"
+                   "class Demo(RRBT):\n"
+                   "    '''RRBT under another name (entry-point test).'''\n"
+                   "    name = 'ep_demo'\n"
+                   "PLANNERS.register('ep_demo', Demo)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    ep = importlib.metadata.EntryPoint(name="demo", value="bbt_ep_plugin_demo",
+                                       group="bbt.plugins")
+
+    def entry_points(group=None):
+        return [ep] if group == "bbt.plugins" else []
+
+    monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
+    monkeypatch.setattr(registry, "_loaded", False)
+    try:
+        assert "ep_demo" in PLANNERS.names()
+        assert PLANNERS.get("ep_demo").__name__ == "Demo"
+    finally:
+        PLANNERS.unregister("ep_demo")
+        sys.modules.pop("bbt_ep_plugin_demo", None)
