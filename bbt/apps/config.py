@@ -181,8 +181,16 @@ class PlannerCfg(_Strict):
     stop: Literal["first", "time", "exhaust"] = "first"
 
 
+class RobotCfg(_Strict):
+    """``[robot]``: the robot's size (a disc of ``radius``; the planner works in the
+    configuration space of its centre, see :meth:`Environment.for_robot_radius`)."""
+
+    radius: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+
+
 class ProblemCfg(_Strict):
     name: str = "problem"
+    robot: RobotCfg = RobotCfg()
     model: ModelCfg
     noise: NoiseCfg = NoiseCfg()
     sensing: SensingCfg = SensingCfg()
@@ -336,6 +344,13 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
                           default_noise_std=default_std)
     except ValueError as exc:
         raise ProblemError("environment", str(exc)) from None
+    if cfg.robot.radius > 0:
+        if len(model.position) != 2:
+            raise ProblemError("robot.radius", "a footprint needs a 2-D workspace")
+        try:
+            env = env.for_robot_radius(cfg.robot.radius)
+        except ValueError as exc:
+            raise ProblemError("robot.radius", str(exc)) from None
     P0 = _matrix("start.cov", cfg.start.cov, n)
     Pt0 = _matrix("start.est_cov", cfg.start.est_cov, n) if cfg.start.est_cov is not None else P0
     method = _method(cfg, n, m)

@@ -54,6 +54,11 @@ def ellipse(mean, cov, nsig: float = 2.0, **kw) -> Ellipse:
 
 
 def draw_environment(ax, env) -> None:
+    """Bounds, information regions and obstacles; for a robot with a radius, the workspace
+    obstacles filled and the grown ones (where its centre may not go) dashed."""
+    cspace = env if env.workspace is not None else None
+    if cspace is not None:
+        env = env.workspace
     (x0, x1), (y0, y1) = env.bounds
     for geom, _std in env.regions:
         ax.add_patch(MplPolygon(np.asarray(geom.exterior.coords), closed=True,
@@ -63,6 +68,13 @@ def draw_environment(ax, env) -> None:
         ax.add_patch(MplPolygon(np.asarray(geom.exterior.coords), closed=True,
                                 facecolor="0.45", edgecolor="0.2", lw=0.8))
     ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], color="k", lw=1.0)
+    if cspace is not None:
+        for geom in cspace.obstacles:
+            ax.add_patch(MplPolygon(np.asarray(geom.exterior.coords), closed=True,
+                                    fill=False, edgecolor="0.3", lw=0.7, ls="--"))
+        (c0, c1), (d0, d1) = cspace.bounds
+        ax.plot([c0, c1, c1, c0, c0], [d0, d0, d1, d1, d0], color="0.3", lw=0.7, ls="--",
+                label=f"robot radius {cspace.robot_radius:g}: centre's limits")
     ax.set_xlim(x0 - 0.02 * (x1 - x0), x1 + 0.02 * (x1 - x0))
     ax.set_ylim(y0 - 0.02 * (y1 - y0), y1 + 0.02 * (y1 - y0))
     ax.set_aspect("equal")

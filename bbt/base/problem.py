@@ -136,9 +136,16 @@ class Problem:
             p = x[pos]
             (xmin, xmax), (ymin, ymax) = env.bounds
             if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
+                if env.robot_radius > 0:
+                    raise ProblemError(nm, f"position {p.tolist()}: the robot (radius "
+                                       f"{env.robot_radius:g}) does not fit inside the bounds "
+                                       "there")
                 raise ProblemError(nm, f"position {p.tolist()} is outside the environment bounds")
             if env.in_collision(p[None, :])[0]:
-                raise ProblemError(nm, f"position {p.tolist()} is inside an obstacle")
+                r = env.robot_radius
+                where = (f"the robot (radius {r:g}) overlaps an obstacle or the bounds there"
+                         if r > 0 else "inside an obstacle")
+                raise ProblemError(nm, f"position {p.tolist()} is {where}")
         if not (np.isfinite(self.sensing_margin) and self.sensing_margin >= 0):
             raise ProblemError("sensing.margin_sigma",
                                f"must be a finite number >= 0, got {self.sensing_margin}")

@@ -177,8 +177,40 @@ class Environment:
             )
         self.regions: tuple[tuple[Polygon, float], ...] = tuple(regs)
         self.default_noise_std = _check_std(default_noise_std, "default_noise_std")
+        #: the robot's disc radius and the workspace map, when this is the configuration
+        #: space of a robot with a size (see :meth:`for_robot_radius`)
+        self.robot_radius = 0.0
+        self.workspace: Environment | None = None
 
         self._build()
+
+    def for_robot_radius(self, radius: float) -> Environment:
+        """The configuration space of a disc robot of ``radius`` (its centre's map).
+
+        The disc meets an obstacle exactly when its centre lies in the obstacle grown by
+        ``radius`` (the Minkowski sum), and stays inside the bounds when its centre stays
+        ``radius`` inside them.  Obstacles are grown with mitred corners (shapely's
+        ``buffer(radius, join_style="mitre")``): a box stays a box (and keeps the compiled
+        box paths), and every grown polygon contains the exact Minkowski sum, so collision
+        tests, clearances and both chance evaluators are exact along faces and conservative
+        only near convex corners.  Information regions are not grown (the sensor sits at
+        the centre).  ``radius = 0`` returns ``self``.
+        """
+        r = float(radius)
+        if not (np.isfinite(r) and r >= 0):
+            raise EnvironmentSpecError(f"robot radius must be a finite number >= 0, got {radius}")
+        if r == 0:
+            return self
+        (x0, x1), (y0, y1) = self.bounds.tolist()
+        if 2 * r >= min(x1 - x0, y1 - y0):
+            raise EnvironmentSpecError(
+                f"a robot of radius {r:g} does not fit inside the bounds {self.bounds.tolist()}")
+        grown = [o.buffer(r, join_style="mitre") for o in self.obstacles]
+        env = Environment([[x0 + r, x1 - r], [y0 + r, y1 - r]], grown, self.regions,
+                          default_noise_std=self.default_noise_std)
+        env.robot_radius = r
+        env.workspace = self
+        return env
 
     # ------------------------------------------------------------------ construction
     def _build(self) -> None:
