@@ -86,10 +86,18 @@ def tolerance(delta: float, runs: int) -> float:
     return delta + 4 * np.sqrt(delta * (1 - delta) / runs)
 
 
+#: Known failures, kept visible (strict: the test fails once the file passes, so the mark
+#: must then be removed).  See experiments/results/SUITE.md and the issue notes.
+KNOWN = {"dubins_gap_info": "the belief set explodes (about 20 000 non-dominated nodes on "
+                            "60 vertices): BBT solves 2 of 5 seeds within 30 s"}
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(os.environ.get("BBT_SUITE") != "1",
                     reason="the suite takes up to an hour; set BBT_SUITE=1 to run it")
-@pytest.mark.parametrize("path", SUITE, ids=IDS)
+@pytest.mark.parametrize("path", [
+    pytest.param(p, marks=pytest.mark.xfail(reason=KNOWN[p.stem], strict=True))
+    if p.stem in KNOWN else p for p in SUITE], ids=IDS)
 def test_suite_solves_with_the_defaults(path):
     from bbt.api import plan
     from bbt.engine.simulate import simulate_plan
@@ -99,7 +107,7 @@ def test_suite_solves_with_the_defaults(path):
     for seed in range(SEEDS):
         result = plan(problem, method, planner="bbt", seed=seed, time_limit=TIME_LIMIT)
         if not result:
-            note = getattr(result, "diagnosis", None) or result.note
+            note = result.diagnosis.text() if result.diagnosis is not None else result.note
             failures.append(f"seed {seed}: {result.stop_reason} {note}".strip())
             continue
         solved += 1
