@@ -185,7 +185,7 @@ def test_plot_and_json(tmp_path, capsys):
     assert doc["blocked"] is False
     assert {f["code"] for f in doc["findings"]} >= {"start_chance", "path", "goal_chance"}
     sources = {s["source"].split(":")[0] for s in doc["settings"]}
-    assert sources == {"file", "default", "derived"}      # env1 leaves gamma to the problem
+    assert sources == {"file", "default", "derived"}      # env1 leaves epsilon_rel derived
     assert len(doc["path"]) > 10
 
 
@@ -200,7 +200,8 @@ def test_effective_settings_sources():
     assert rows["sensing.margin_sigma"][1] == "default"
     problem, method = load_problem(ENV1)
     rows = {k: (v, s) for k, v, s in effective_settings(problem, method)}
-    assert rows["planner.gamma"][1].startswith("derived: 1.5 gamma*_RRG")
+    assert rows["planner.epsilon_rel"] == (0.0, "derived: 0: planner.epsilon is set (an "
+                                                "absolute tolerance)")
 
 
 def test_steady_state_matches_the_recursion():

@@ -105,7 +105,10 @@ def test_values_the_file_sets_win(env1_doc):
     assert pl.provenance["planner.max_radius"] == {"value": 2.5, "source": "file"}
     assert pl.provenance["steering.time_weight"] == {"value": 10.0, "source": "file"}
     assert pl.steering.time_weight == 10.0
-    assert pl.provenance["planner.gamma"]["source"] == "derived"    # env1 does not set it
+    assert pl.provenance["planner.gamma"] == {"value": 10.0, "source": "file"}
+    # an absolute epsilon in the file switches the relative tolerance off (derived 0)
+    assert pl.provenance["planner.epsilon_rel"]["source"] == "derived"
+    assert pl.settings.epsilon_rel == 0.0 and pl.tree.rel == 0.0
 
 
 def test_monte_carlo_samples_resolve_delta(env1_doc):
