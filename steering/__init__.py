@@ -83,12 +83,5 @@ def get_backend(name: str, **options: Any) -> Any:
     that cannot be imported, an undeclared option or a value out of range, and whatever
     the backend itself rejects.
     """
-    from bbt.base.errors import BBTError
-
     context = {k: options.pop(k) for k in CONTEXT if k in options}
-    try:
-        return STEERING.create(name, context=context, **options)
-    except SteeringError:
-        raise
-    except BBTError as exc:
-        raise SteeringError(str(exc)) from None
+    return STEERING.create(name, context=context, **options)

@@ -456,13 +456,13 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
     x0p, gp = problem.x0[pos], problem.goal.state[pos]
 
     # -- start belief against the chance constraint ------------------------------------
-    p0 = float(chance.probabilities(x0p[None], problem.P0[ix][None],
-                                    env.clearance(x0p[None]))[0])
+    c0 = float(env.clearance(x0p[None])[0])
+    p0 = float(chance.probabilities(x0p[None], problem.P0[ix][None], np.array([c0]))[0])
     s0 = _std(problem.P0[ix])
     if p0 >= delta:
         add(Finding("block", "start_chance", f"the start belief collides with probability "
                     f"{p0:.3g} >= delta {delta:g} (position std {s0:.3g}, clearance "
-                    f"{float(env.clearance(x0p[None])[0]):.3g}): the planner cannot start"))
+                    f"{c0:.3g}): the planner cannot start"))
     else:
         add(Finding("ok", "start_chance", f"start belief collision probability {p0:.3g} < "
                     f"delta {delta:g} (position std {s0:.3g})"))

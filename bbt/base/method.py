@@ -124,17 +124,9 @@ class Method:
         """The steering backend for ``problem``'s model, with this method's parameters and
         the planner's ``derived`` ones (:class:`SteeringError` for anything the backend
         refuses)."""
-        from bbt.base.errors import BBTError, SteeringError
-
         Q, R = self.weights(problem)
-        try:
-            return STEERING.create(self.steering, context={"model": problem.model, "Q": Q,
-                                                           "R": R},
-                                   **{**derived, **self.steering_params})
-        except SteeringError:
-            raise
-        except BBTError as exc:
-            raise SteeringError(str(exc)) from None
+        return STEERING.create(self.steering, context={"model": problem.model, "Q": Q, "R": R},
+                               **{**derived, **self.steering_params})
 
     def make_chance(self, problem, **derived):
         """The chance-constraint evaluator for ``problem``'s environment and ``delta``

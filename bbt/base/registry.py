@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from bbt.base.errors import UnknownPluginError
+from bbt.base.errors import BBTError, SteeringError, UnknownPluginError
 from bbt.base.params import Param, declared, validate
 
 __all__ = ["Registry", "Entry", "PLANNERS", "STEERING", "MODELS", "CHANCE", "REGISTRIES",
@@ -103,9 +103,10 @@ class Entry:
 class Registry:
     """Named plugins of one kind (``"planner"``, ``"steering backend"``, ...)."""
 
-    def __init__(self, kind: str, table: str) -> None:
+    def __init__(self, kind: str, table: str, error: type[BBTError] | None = None) -> None:
         self.kind = kind
         self.table = table              # the problem-file table that selects one
+        self.error = error              # what create() raises for any input error
         self._entries: dict[str, Entry] = {}
 
     @staticmethod
@@ -199,10 +200,16 @@ class Registry:
     def create(self, name: str, *args, context: Mapping[str, Any] | None = None, **options):
         """Instantiate ``name``: ``options`` are checked against its declared parameters,
         ``args`` and ``context`` (what the engine supplies, e.g. the model) are passed as
-        they are."""
-        cls = self.get(name)
-        checked = validate(declared(cls), options, where=self.table, fill_defaults=False)
-        return cls(*args, **dict(context or {}), **checked)
+        they are.  A registry made with ``error=`` raises that class for every input error
+        (the steering registry raises :class:`SteeringError`)."""
+        try:
+            cls = self.get(name)
+            checked = validate(declared(cls), options, where=self.table, fill_defaults=False)
+            return cls(*args, **dict(context or {}), **checked)
+        except BBTError as exc:
+            if self.error is None or isinstance(exc, self.error):
+                raise
+            raise self.error(str(exc)) from None
 
     def describe(self) -> list[dict]:
         """One row per (plugin, parameter), for the docs table and ``bbt plugins``."""
@@ -218,7 +225,7 @@ class Registry:
 
 
 PLANNERS = Registry("planner", "planner")
-STEERING = Registry("steering backend", "steering")
+STEERING = Registry("steering backend", "steering", error=SteeringError)
 MODELS = Registry("model", "model")
 CHANCE = Registry("chance evaluator", "chance")
 REGISTRIES: dict[str, Registry] = {"planner": PLANNERS, "steering": STEERING,

@@ -154,7 +154,6 @@ class BeliefPlanner:
                                  f"(one per state), got {len(s.metric_weights)}")
         self.chance = method.make_chance(problem, **self._derived_chance)
         self.goal_constraint = goal_constraint(problem, self.method)
-        _, self.R = self.method.weights(problem)
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
                                self.model.position, seed=self.seed)
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
@@ -206,8 +205,8 @@ class BeliefPlanner:
                                         else "default"}
         self.settings = SimpleNamespace(**values)
         self.scale = dataclasses.replace(self.scale, near_radius=values["max_radius"])
-        Q, R = method.weights(self.problem)
-        context = {"model": self.model, "Q": Q, "R": R, "problem": self.problem}
+        Q, self.R = method.weights(self.problem)
+        context = {"model": self.model, "Q": Q, "R": self.R, "problem": self.problem}
         self._derived_steering, self._derived_chance = {}, {}
         self.warnings: list[str] = []
         for table, reg, name, given, out in (
