@@ -70,10 +70,6 @@ class ProblemScale:
     near_radius: float | None = None      # max_radius once known (for the steering)
     steps_per_edge: int = STEPS_PER_EDGE
 
-    def describe(self) -> dict:
-        return {"sampled_dimensions": self.dims, "box_diagonal": self.diagonal,
-                "free_fraction": self.free_fraction, "free_measure": self.free_measure,
-                "covariance_scale": self.cov_scale, "near_radius": self.near_radius}
 
 
 def problem_scale(problem, metric_weights=None) -> ProblemScale:
