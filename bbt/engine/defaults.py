@@ -68,6 +68,7 @@ class ProblemScale:
     dt: float
     delta: float
     near_radius: float | None = None      # max_radius once known (for the steering)
+    obstacles: int = 0                    # number of obstacles on the map
     steps_per_edge: int = STEPS_PER_EDGE
 
 
@@ -96,7 +97,13 @@ def problem_scale(problem, metric_weights=None) -> ProblemScale:
         s = 1e-12
     return ProblemScale(dims=d, sides=sides, diagonal=float(np.linalg.norm(sides)),
                         free_fraction=free, free_measure=measure, cov_scale=s,
-                        dt=float(model.dt), delta=float(problem.delta))
+                        dt=float(model.dt), delta=float(problem.delta),
+                        obstacles=len(problem.environment.obstacles))
+
+
+#: The bridge test's share of the samples and its offset relative to the near radius.
+BRIDGE_FRACTION = 1.0 / 3.0
+BRIDGE_STD = 0.5
 
 
 def rrg_gamma(d: int, free_measure: float) -> float:
@@ -127,6 +134,13 @@ def derive_planner(settings: dict, scale: ProblemScale, given=()) -> dict[str, t
     if settings.get("max_radius") is None:
         out["max_radius"] = (0.2 * scale.diagonal,
                              f"0.2 x the sampling box's diagonal {scale.diagonal:.4g}")
+    if "bridge" in settings and settings["bridge"] is None:
+        out["bridge"] = ((BRIDGE_FRACTION, f"{BRIDGE_FRACTION:.3g}: the map has "
+                          f"{scale.obstacles} obstacle(s)") if scale.obstacles
+                         else (0.0, "0: the map has no obstacles"))
+    if "bridge_std" in settings and settings["bridge_std"] is None:
+        r = settings.get("max_radius") or out["max_radius"][0]
+        out["bridge_std"] = (BRIDGE_STD * r, f"{BRIDGE_STD:g} x max_radius {r:.4g}")
     if settings.get("epsilon") is None:
         out["epsilon"] = (RELATIVE_EPSILON * scale.cov_scale,
                           f"{RELATIVE_EPSILON:g} x the covariance scale {scale.cov_scale:.4g}")

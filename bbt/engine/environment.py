@@ -259,6 +259,17 @@ class Environment:
 
     # ------------------------------------------------------------------ properties
     @property
+    def obstacle_boxes(self) -> np.ndarray:
+        """(k, 2, 2) ``[[mins], [maxs]]`` of every obstacle's bounding box clipped to the
+        bounds (a box of zero extent where an obstacle lies outside them)."""
+        if not self.obstacles:
+            return np.zeros((0, 2, 2))
+        bb = self._obs_bbox.reshape(-1, 2, 2)
+        lo = np.clip(bb[:, 0], self.bounds[:, 0], self.bounds[:, 1])
+        hi = np.clip(bb[:, 1], self.bounds[:, 0], self.bounds[:, 1])
+        return np.stack([lo, hi], axis=1)
+
+    @property
     def obstacle_halfplanes(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
         """Per obstacle, ``(a, b)`` with ``a`` (F, 2) unit outward normals and ``b`` (F,):
         the convex hull of the obstacle is ``{p : a @ p <= b}`` (exact for convex ones)."""

@@ -31,7 +31,7 @@ from bbt.engine import instrument as _instr
 from bbt.engine.nearest import NearestNeighbors
 from bbt.engine.propagation import EdgeData
 
-__all__ = ["GraphEdge", "Graph", "Sampler"]
+__all__ = ["GraphEdge", "Graph", "GoalReach", "Sampler"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,25 +44,103 @@ class GraphEdge:
 
 
 class Sampler:
-    """SampleFree: uniform in the sampling box, rejecting positions in collision.
+    """SampleFree: uniform in the sampling box, rejecting positions in collision, mixed
+    with the bridge test for narrow passages.
 
-    Its random stream depends only on the seed, so every planner given the same seed sees
-    the same sequence of samples.
+    With ``bridge = b > 0`` a fraction ``b`` of the samples comes from the *bridge test*
+    (Hsu, Jiang, Reif & Sun, ICRA 2003): a position inside an obstacle is paired with a
+    second one at a Gaussian offset of standard deviation ``bridge_std`` per axis; when
+    that one is inside an obstacle too and the midpoint is free, the midpoint (with the
+    other components of a uniform state) is the sample.  Such midpoints lie where free
+    space is thin between two obstacles: the wall gaps, doorways and corridors that
+    uniform sampling hits in proportion to their tiny area.  (An end outside the bounds
+    does not count: the map's border is no passage.)  Candidate pairs are tested
+    ``max_bridge_tries`` at a time and the successes kept in a pool that later bridge
+    samples draw from; when a refill finds none the sample is a uniform one.  Every draw
+    comes from the seeded stream, so a seed still gives every planner the same sequence
+    of samples.
     """
 
-    def __init__(self, low, high, environment, position, seed: int = 0, max_tries: int = 10_000):
+    def __init__(self, low, high, environment, position, seed: int = 0, max_tries: int = 10_000,
+                 bridge: float = 0.0, bridge_std: float = 0.0, max_bridge_tries: int = 1024):
         self.low = np.asarray(low, dtype=float)
         self.high = np.asarray(high, dtype=float)
         self.env = environment
         self.pos = list(position)
         self.rng = np.random.default_rng(seed)
         self.max_tries = max_tries
+        if not (0.0 <= bridge < 1.0):
+            raise ValueError(f"bridge must be a fraction in [0, 1), got {bridge}")
+        if bridge > 0 and not (bridge_std > 0 and np.isfinite(bridge_std)):
+            raise ValueError(f"bridge_std must be positive and finite, got {bridge_std}")
+        self.bridge = float(bridge)
+        self.bridge_std = float(bridge_std)
+        self.max_bridge_tries = int(max_bridge_tries)
         self.drawn = 0
         self.rejected = 0
+        self.bridged = 0
+        self.bridge_fallbacks = 0
+        self._pool: list[np.ndarray] = []
+        boxes = getattr(environment, "obstacle_boxes", None)
+        self._boxes = None if boxes is None else np.asarray(boxes, dtype=float)
+
+    def _uniform(self) -> np.ndarray:
+        return self.low + (self.high - self.low) * self.rng.random(self.low.shape)
+
+    def _bridge_candidates(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``k`` uniform states and a first bridge end for each: a point drawn uniformly in
+        the bounding box of an obstacle picked in proportion to that box's area (so most
+        first ends are inside an obstacle, where the test needs them; the collision query
+        decides).  Without obstacles: the states' own positions."""
+        x = self.low + (self.high - self.low) * self.rng.random((k, self.low.shape[0]))
+        boxes = self._boxes
+        if boxes is None or len(boxes) == 0:
+            return x, x[:, self.pos]
+        w = np.prod(boxes[:, 1] - boxes[:, 0], axis=1)
+        if not w.sum() > 0:
+            return x, x[:, self.pos]
+        pick = self.rng.choice(len(boxes), size=k, p=w / w.sum())
+        a = boxes[pick, 0] + (boxes[pick, 1] - boxes[pick, 0]) * self.rng.random(
+            (k, len(self.pos)))
+        return x, a
+
+    def _bridge(self) -> np.ndarray | None:
+        """A bridge-test sample from the pool, refilled with ``max_bridge_tries`` candidate
+        pairs tested in one collision query; None when a refill finds none.
+
+        The first end of a bridge is drawn inside an obstacle's bounding box (see
+        :meth:`_bridge_candidates`), which makes the test as many times cheaper as the
+        obstacles are small; an end counts only when it is inside an obstacle, not merely
+        outside the bounds: the map's border is no passage."""
+        if not self._pool:
+            k = self.max_bridge_tries
+            x, a = self._bridge_candidates(k)
+            b = a + self.bridge_std * self.rng.standard_normal(a.shape)
+            m = 0.5 * (a + b)
+            self.drawn += k
+            blo, bhi = self.env.bounds[:, 0], self.env.bounds[:, 1]
+            lo, hi = self.low[self.pos], self.high[self.pos]
+            hit = self.env.in_collision(np.concatenate([a, b, m])).reshape(3, k)
+            inside = np.all((a >= blo) & (a <= bhi), axis=1) & np.all(
+                (b >= blo) & (b <= bhi), axis=1)
+            ok = hit[0] & hit[1] & inside & ~hit[2] & np.all((m >= lo) & (m <= hi), axis=1)
+            for i in np.flatnonzero(ok)[::-1].tolist():
+                out = x[i]
+                out[self.pos] = m[i]
+                self._pool.append(out)
+        if not self._pool:
+            self.bridge_fallbacks += 1
+            return None
+        self.bridged += 1
+        return self._pool.pop()
 
     def __call__(self) -> np.ndarray:
+        if self.bridge > 0 and self.rng.random() < self.bridge:
+            x = self._bridge()
+            if x is not None:
+                return x
         for _ in range(self.max_tries):
-            x = self.low + (self.high - self.low) * self.rng.random(self.low.shape)
+            x = self._uniform()
             self.drawn += 1
             if not self.env.in_collision(x[self.pos][None, :])[0]:
                 return x
@@ -247,3 +325,47 @@ class Graph:
             self.extend(x, on_queue)
         _instr.event("batch_end", self, drawn=drawn)
         return drawn
+
+
+class GoalReach:
+    """The vertices from which a path of edges leads to ``goal``, kept up to date.
+
+    RRG-D only adds vertices and edges, so the set only grows: :meth:`update` takes in the
+    edges added since the previous call (a new edge ``u -> v`` with ``v`` in the set brings
+    ``u`` in) and extends the set backwards along in-edges; it returns the vertices that
+    joined.
+    """
+
+    def __init__(self, graph: Graph, goal: int) -> None:
+        self.graph = graph
+        self.goal = int(goal)
+        self.reach: list[bool] = []
+        self.into: list[list[int]] = []
+        self.seen_edges = 0
+        self.update()
+
+    def __contains__(self, v: int) -> bool:
+        return self.reach[v]
+
+    def update(self) -> list[int]:
+        g = self.graph
+        while len(self.reach) < len(g.states):
+            self.reach.append(len(self.reach) == self.goal)
+            self.into.append([])
+        reach, stack = self.reach, []
+        for eid in range(self.seen_edges, len(g.edges)):
+            e = g.edges[eid]
+            self.into[e.target].append(e.source)
+            if reach[e.target] and not reach[e.source]:
+                reach[e.source] = True
+                stack.append(e.source)
+        self.seen_edges = len(g.edges)
+        joined = list(stack)
+        while stack:
+            v = stack.pop()
+            for u in self.into[v]:
+                if not reach[u]:
+                    reach[u] = True
+                    stack.append(u)
+                    joined.append(u)
+        return joined

@@ -54,6 +54,7 @@ class RunStats:
     rejected: Counter = field(default_factory=Counter)
     expansions: int = 0
     batches: int = 0
+    parked: int = 0          # nodes postponed by a planner's schedule (e.g. BBT's park)
     log: RejectionLog = field(default_factory=RejectionLog)   # for the diagnosis
     # (belief nodes created, vertices, edges, elapsed s) at every report(): the progress
     # the HTML report replays (bbt.engine.export)
@@ -77,6 +78,11 @@ ENGINE_PARAMS = (
           "only (ablation)", choices=("partial", "cost")),
     Param("metric_weights", "vector", None, "per-state weights of the nearest-neighbour "
           "metric", ge=0, derived="1 for every state"),
+    Param("bridge", "float", None, "fraction of the samples drawn by the bridge test for "
+          "narrow passages (0: uniform sampling only)", ge=0, lt=1,
+          derived="1/3 when the map has obstacles, else 0"),
+    Param("bridge_std", "float", None, "standard deviation of the bridge test's offset, "
+          "per position axis", gt=0, derived="0.5 x max_radius"),
     Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
     Param("reexpand", "bool", False, "re-propagate re-queued nodes along edges already "
           "propagated (Algorithm 1 literally; same result, more work)"),
@@ -155,7 +161,8 @@ class BeliefPlanner:
         self.chance = method.make_chance(problem, **self._derived_chance)
         self.goal_constraint = goal_constraint(problem, self.method)
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
-                               self.model.position, seed=self.seed)
+                               self.model.position, seed=self.seed, bridge=s.bridge,
+                               bridge_std=s.bridge_std)
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)

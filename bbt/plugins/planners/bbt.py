@@ -8,11 +8,26 @@ non-dominated nodes in ``Q_next`` for the next round instead of searching exhaus
 ``Q_next`` is empty (and samples remain); ``Terminate`` is the :class:`Termination`.  When
 ``Q_next`` is empty and a batch brings no node into it (no new edge leaves a vertex that
 has beliefs), further batches are drawn until one does or the sample budget is spent.
+
+Postponing the nodes that cannot reach the goal (``park``, default on)
+-----------------------------------------------------------------------
+A node at a vertex from which no path of graph edges leads to the goal cannot be part of
+a solution in the current graph, and neither can any node it would produce (every vertex
+reachable from it lacks such a path too).  With ``park = True`` a round expands only the
+nodes at vertices that reach the goal (:class:`bbt.engine.graph.GoalReach`); the others
+are *parked* at their vertex and return to ``Q_next`` as soon as a batch gives their
+vertex a path to the goal.  Before the first path from the start exists, this draws
+batches without searching at all.  When the sample budget is spent every parked node
+returns, so an exhaustive run ends with the same tree (Proposition 1); in between, the
+search meets each vertex's edges later and on a denser graph, where many of the nodes an
+early search would build are dominated on arrival.  ``park = False`` is Algorithm 1 as
+published.
 """
 
 from __future__ import annotations
 
 from bbt.base.params import Param
+from bbt.engine.graph import GoalReach
 from bbt.engine.search import BeliefPlanner
 
 __all__ = ["BBT", "BATCH_PARAMS"]
@@ -23,18 +38,50 @@ BATCH_PARAMS = (
     Param("rounds_per_batch", "int", 4, "inner-loop rounds before NewBatch", ge=1),
 )
 
+#: BBT's own schedule switch (the informed planner parks by its cost-to-go instead).
+PARK = Param("park", "bool", True,
+             "postpone the nodes at vertices with no graph path to the goal (until one "
+             "appears or the samples are spent)")
+
 
 class BBT(BeliefPlanner):
     """The Batch Belief Tree planner."""
 
     name = "bbt"
-    params = BATCH_PARAMS
+    params = (*BATCH_PARAMS, PARK)
 
     def _new_batch(self, q_next: dict) -> None:
         self.stats.batches += 1
         self.graph.batch(self.settings.batch_size, lambda v: self.queue_vertex(q_next, v),
                          budget=self.sample_budget)
+        if self._reach is not None:
+            for v in self._reach.update():
+                for nid in self._parked.pop(v, {}):
+                    q_next[nid] = None
+            if not self.samples_left():
+                self._release(q_next)
         self.report()
+
+    def _release(self, q_next: dict) -> None:
+        """The sample budget is spent: every parked node returns and parking ends."""
+        for parked in self._parked.values():
+            for nid in parked:
+                q_next[nid] = None
+        self._parked.clear()
+        self._reach = None
+
+    def _split(self, nodes: list) -> list:
+        """The nodes to expand now; the others are parked (see the module docstring)."""
+        if self._reach is None:
+            return nodes
+        keep = []
+        for nd in nodes:
+            if nd.vertex in self._reach:
+                keep.append(nd)
+            else:
+                self._parked.setdefault(nd.vertex, {})[nd.id] = None
+                self.stats.parked += 1
+        return keep
 
     def _fill(self, q_next: dict) -> bool:
         """Draw batches while ``q_next`` has no alive node and samples remain.
@@ -47,6 +94,8 @@ class BBT(BeliefPlanner):
         return True
 
     def _run(self) -> None:
+        self._parked: dict[int, dict[int, None]] = {}
+        self._reach = GoalReach(self.graph, self.v_goal) if self.settings.park else None
         q_next: dict[int, None] = {}
         self._new_batch(q_next)
         # The first batch may give the start vertex no out-edge: keep drawing batches, as
@@ -58,7 +107,7 @@ class BBT(BeliefPlanner):
         while q_current:
             nodes = [self.tree.nodes[i] for i in q_current if self.tree.nodes[i].alive]
             nodes.sort(key=lambda nd: nd.cost)            # Pop: least cost first
-            for nd in self.expand(nodes):
+            for nd in self.expand(self._split(nodes)):
                 q_next[nd.id] = None
             rounds += 1
             if self.should_stop():
