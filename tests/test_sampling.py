@@ -127,9 +127,24 @@ def test_bridge_ends_must_be_in_obstacles_not_outside_the_bounds():
     assert (X >= 0).all() and (X <= 10).all()
 
 
+def test_bottleneck_is_half_the_gap_width():
+    """The widest route through a wall with a gap of width w keeps clearance w / 2 (up to
+    the grid's cell, by which the conservative grid errs low); a closed wall has none."""
+    from bbt.engine.passages import bottleneck_clearance
+
+    for w in (0.4, 1.0, 2.5):
+        env = Environment([[0, 10], [0, 10]], [box(0, 4.5, 5 - w / 2, 5.0),
+                                               box(5 + w / 2, 4.5, 10, 5.0)])
+        b = bottleneck_clearance(env, [5, 2], [5, 8], max_cells=10_000)
+        assert w / 2 - 0.15 <= b <= w / 2 + 1e-9
+    closed = Environment([[0, 10], [0, 10]], [box(0, 4.5, 10, 5.0)])
+    assert bottleneck_clearance(closed, [5, 2], [5, 8]) is None
+
+
 def test_bridge_defaults_follow_the_map():
-    """Derived: a third of the samples with obstacles (offset 0.5 x max_radius), none on an
-    empty map."""
+    """Derived: a third of the samples where the widest route passes a gap narrower than
+    half the near radius (env1's 1 m gap, radius 2.5), none where the route is wide (the
+    bug trap's 4 m mouth) or the map has no obstacles; the offset is 0.5 x max_radius."""
     problem, method = load_problem(ENV1)
     r = plan(problem, method.with_planner_params(bridge=None), seed=0,
              stop="exhaust", max_samples=30)
@@ -144,6 +159,11 @@ def test_bridge_defaults_follow_the_map():
     r = plan(empty, method.with_planner_params(bridge=None), seed=0, stop="exhaust",
              max_samples=10)
     assert r.settings["planner.bridge"]["value"] == 0.0
+    assert "no obstacles" in r.settings["planner.bridge"]["rule"]
+    trap, tm = load_problem(ROOT / "experiments" / "suite" / "bug_trap.toml")
+    r = plan(trap, tm, seed=0, stop="exhaust", max_samples=10)
+    assert r.settings["planner.bridge"]["value"] == 0.0
+    assert "at least 0.5 x the near radius" in r.settings["planner.bridge"]["rule"]
 
 
 # -- parking ---------------------------------------------------------------------------------

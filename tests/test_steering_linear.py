@@ -555,3 +555,24 @@ def test_time_weight_duration_matches_the_documented_relation(D, w):
         edge = get_backend("closed_form", model=model, time_weight=w,
                            max_steps=400).connect(np.zeros(n), xb)
         assert abs(edge.steps * model.dt - tau) <= 2 * model.dt
+
+
+def test_tv_lqr_compiled_equals_numpy_loop():
+    """The compiled Riccati recursion gives the NumPy loop's gains (random time-varying
+    systems, m = 1 and m = 2, with and without a terminal weight)."""
+    from bbt.engine import kernels
+
+    if not kernels.ENABLED:
+        pytest.skip("numba not available")
+    rng = np.random.default_rng(4)
+    for n, m in ((3, 1), (4, 2), (5, 2)):
+        T = 40
+        A = np.eye(n) + 0.1 * rng.standard_normal((T, n, n))
+        B = rng.standard_normal((T, n, m))
+        Q = np.diag(rng.uniform(0.5, 2.0, n))
+        R = np.diag(rng.uniform(0.5, 2.0, m))
+        for Qf in (None, 10 * np.eye(n)):
+            K_fast = tv_lqr(A, B, Q, R, Qf)
+            with kernels.use("numpy"):
+                K_ref = tv_lqr(A, B, Q, R, Qf)
+            np.testing.assert_allclose(K_fast, K_ref, rtol=1e-9, atol=1e-11)

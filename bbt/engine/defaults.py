@@ -53,6 +53,7 @@ STEPS_PER_EDGE = 20
 RELATIVE_EPSILON = 4e-3
 
 _FREE_SAMPLES = 2000
+_PASSAGE_CELLS = 10_000
 
 
 @dataclass(frozen=True)
@@ -69,12 +70,15 @@ class ProblemScale:
     delta: float
     near_radius: float | None = None      # max_radius once known (for the steering)
     obstacles: int = 0                    # number of obstacles on the map
+    passage: float | None = None          # width of the narrowest gap on the widest route
     steps_per_edge: int = STEPS_PER_EDGE
 
 
 
-def problem_scale(problem, metric_weights=None) -> ProblemScale:
-    """Measure ``problem``'s scale (deterministic)."""
+def problem_scale(problem, metric_weights=None, passages: bool = False) -> ProblemScale:
+    """Measure ``problem``'s scale (deterministic); with ``passages``, also the width of the
+    narrowest gap on the widest route from start to goal (a coarse grid,
+    :func:`bbt.engine.passages.bottleneck_clearance`; 2-D maps with obstacles only)."""
     model = problem.model
     lo, hi = problem.sample_low, problem.sample_high
     w = np.ones(model.n) if metric_weights is None else np.asarray(metric_weights, float)
@@ -98,12 +102,27 @@ def problem_scale(problem, metric_weights=None) -> ProblemScale:
     return ProblemScale(dims=d, sides=sides, diagonal=float(np.linalg.norm(sides)),
                         free_fraction=free, free_measure=measure, cov_scale=s,
                         dt=float(model.dt), delta=float(problem.delta),
-                        obstacles=len(problem.environment.obstacles))
+                        obstacles=len(problem.environment.obstacles),
+                        passage=_passage(problem) if passages else None)
+
+
+def _passage(problem) -> float | None:
+    env = problem.environment
+    pos = list(problem.model.position)
+    if not env.obstacles or len(pos) != 2:
+        return None
+    from bbt.engine.passages import bottleneck_clearance
+
+    b = bottleneck_clearance(env, problem.x0[pos], problem.goal.state[pos],
+                             max_cells=_PASSAGE_CELLS)
+    return None if b is None else 2.0 * b
 
 
 #: The bridge test's share of the samples and its offset relative to the near radius.
 BRIDGE_FRACTION = 1.0 / 3.0
 BRIDGE_STD = 0.5
+#: The bridge is used when the widest route's narrowest gap is below this x max_radius.
+BRIDGE_PASSAGE = 0.5
 
 
 def rrg_gamma(d: int, free_measure: float) -> float:
@@ -135,9 +154,19 @@ def derive_planner(settings: dict, scale: ProblemScale, given=()) -> dict[str, t
         out["max_radius"] = (0.2 * scale.diagonal,
                              f"0.2 x the sampling box's diagonal {scale.diagonal:.4g}")
     if "bridge" in settings and settings["bridge"] is None:
-        out["bridge"] = ((BRIDGE_FRACTION, f"{BRIDGE_FRACTION:.3g}: the map has "
-                          f"{scale.obstacles} obstacle(s)") if scale.obstacles
-                         else (0.0, "0: the map has no obstacles"))
+        r = settings.get("max_radius") or out["max_radius"][0]
+        w = scale.passage
+        if not scale.obstacles:
+            out["bridge"] = (0.0, "0: the map has no obstacles")
+        elif w is None:
+            out["bridge"] = (0.0, "0: no narrow passage measured (3-D map, or no grid route)")
+        elif w < BRIDGE_PASSAGE * r:
+            out["bridge"] = (BRIDGE_FRACTION, f"{BRIDGE_FRACTION:.3g}: the widest route's "
+                             f"narrowest gap {w:.3g} is under {BRIDGE_PASSAGE:g} x the near "
+                             f"radius {r:.3g}")
+        else:
+            out["bridge"] = (0.0, f"0: the widest route's narrowest gap {w:.3g} is at least "
+                             f"{BRIDGE_PASSAGE:g} x the near radius {r:.3g}")
     if "bridge_std" in settings and settings["bridge_std"] is None:
         r = settings.get("max_radius") or out["max_radius"][0]
         out["bridge_std"] = (BRIDGE_STD * r, f"{BRIDGE_STD:g} x max_radius {r:.4g}")

@@ -19,7 +19,7 @@ import numpy as np
 
 __all__ = ["ENABLED", "BACKENDS", "box_clearance", "mc_tail_counts", "pairwise_relations",
            "polylines_hit_boxes", "propagate_time_invariant", "propagate_time_varying",
-           "selected", "use", "warm_up"]
+           "selected", "tv_lqr_gains", "use", "warm_up"]
 
 
 def _numba_wanted() -> bool:
@@ -195,10 +195,11 @@ _congruence_jit = None if numba is None else numba.njit(inline="always")(_congru
 
 
 def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
-                    A, Acl, GG, KRK, n, tv):  # pragma: no cover - compiled
+                    A, Acl, GG, KRK, eidx, n, tv):  # pragma: no cover - compiled
     """The covariance recursion of :func:`bbt.engine.propagation.propagate_batch` for
-    ``A``, ``Acl = A + B K``, ``G G'``, ``K'RK`` given as ``(N, T, n, n)`` stacks (``tv``:
-    per pair and step) or ``(1, 1, n, n)`` (constant), and ``C = I``, pair by pair:
+    ``A``, ``Acl = A + B K``, ``G G'``, ``K'RK`` given as ``(E, T, n, n)`` stacks (``tv``:
+    per edge and step; pair ``i`` runs along edge ``eidx[i]``) or ``(1, 1, n, n)``
+    (constant), and ``C = I``, pair by pair:
 
         Pm  = A P~ A' + G G'                        (prior error covariance)
         S   = Pm + v I,  P~+ = sym(v S^-1 Pm)       (Kalman update, S^-1 by Cholesky)
@@ -230,7 +231,8 @@ def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_mar
         failed = False
         for k in range(T[i]):
             if tv:
-                Ak, Aclk, GGk, KRKk = A[i, k], Acl[i, k], GG[i, k], KRK[i, k]
+                j = eidx[i]
+                Ak, Aclk, GGk, KRKk = A[j, k], Acl[j, k], GG[j, k], KRK[j, k]
             else:
                 Ak, Aclk, GGk, KRKk = A[0, 0], Acl[0, 0], GG[0, 0], KRK[0, 0]
             c = 0.0
@@ -309,26 +311,26 @@ _propagate_core_jit = (None if numba is None
 
 
 def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
-                  A, Acl, GG, KRK):  # pragma: no cover - compiled
+                  A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
     """:func:`_propagate_core` for any state dimension."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, P0.shape[1], False)
+                               use_margin, p0, p1, A, Acl, GG, KRK, eidx, P0.shape[1], False)
 
 
 def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
-                   A, Acl, GG, KRK):  # pragma: no cover - compiled
+                   A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
     """:func:`_propagate_core` compiled for n = 4 (the double integrator): the constant
     loop bounds let LLVM unroll the 4x4 products, ~2.7x the generic kernel, same results."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, 4, False)
+                               use_margin, p0, p1, A, Acl, GG, KRK, eidx, 4, False)
 
 
 def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
-                  A, Acl, GG, KRK):  # pragma: no cover - compiled
+                  A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
     """:func:`_propagate_core` with per-pair, per-step matrices (time-varying gains and
     linearisations: Dubins, symbolic models)."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, P0.shape[1], True)
+                               use_margin, p0, p1, A, Acl, GG, KRK, eidx, P0.shape[1], True)
 
 
 _propagate_ti_jit = _njit(_propagate_ti)
@@ -337,9 +339,11 @@ _propagate_tv_jit = _njit(_propagate_tv)
 
 
 def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
-                   A, Acl, GG, KRK):
-    """Call a compiled recursion with contiguous float arrays (``depth = None``: no margin)."""
+                   A, Acl, GG, KRK, eidx=None):
+    """Call a compiled recursion with contiguous float arrays (``depth = None``: no margin;
+    ``eidx = None``: pair ``i`` uses row ``i`` of the matrix stacks)."""
     N = P0.shape[0]
+    eidx = np.arange(N) if eidx is None else eidx
     use_margin = depth is not None
     if depth is None:
         depth = np.zeros((N, noise_var.shape[1]))
@@ -351,7 +355,8 @@ def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, 
         np.ascontiguousarray(out_var, dtype=float).reshape(N), float(margin_sigma),
         bool(use_margin), int(pos[0]), int(pos[1]),
         np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
-        np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float))
+        np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float),
+        np.ascontiguousarray(eidx, dtype=np.int64))
 
 
 def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
@@ -369,13 +374,14 @@ def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma
 
 
 def propagate_time_varying(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
-                           A, Acl, GG, KRK):
-    """Compiled recursion with ``(N, Tmax, n, n)`` per-step matrices (see
-    :func:`_propagate_tv`), or None without Numba."""
+                           A, Acl, GG, KRK, eidx=None):
+    """Compiled recursion with ``(E, Tmax, n, n)`` per-step matrices of ``E`` edges, pair
+    ``i`` along edge ``eidx[i]`` (default ``i``; see :func:`_propagate_tv`), or None
+    without Numba."""
     if _off() or _propagate_tv_jit is None:
         return None
     return _run_propagate(_propagate_tv_jit, P0, Pt0, T, noise_var, depth, out_var,
-                          margin_sigma, pos, A, Acl, GG, KRK)
+                          margin_sigma, pos, A, Acl, GG, KRK, eidx)
 
 
 def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled
@@ -578,6 +584,104 @@ def polylines_hit_boxes(env, P, starts, ends):
 _warm = False
 
 
+def _riccati_gains(A, B, Q, R, S0, K):  # pragma: no cover - compiled
+    """Backward Riccati recursion of :func:`steering.gains.tv_lqr` into ``K`` (T, m, n):
+    ``K_k = -(R + B' S B)^-1 B' S A``, ``S <- sym(Q + A' S (A + B K))``, the m x m solve by
+    Cholesky (``R + B' S B`` is positive definite for positive definite ``R``).  Returns
+    False if a pivot is not positive."""
+    T, n, m = B.shape
+    S = S0.copy()
+    SB = np.empty((n, m))
+    H = np.empty((m, m))
+    F = np.empty((m, n))
+    L = np.empty((m, m))
+    Acl = np.empty((n, n))
+    W = np.empty((n, n))
+    for k in range(T - 1, -1, -1):
+        Ak, Bk = A[k], B[k]
+        for a in range(n):
+            for c in range(m):
+                v = 0.0
+                for q in range(n):
+                    v += S[a, q] * Bk[q, c]
+                SB[a, c] = v
+        for c in range(m):
+            for d in range(m):
+                v = R[c, d]
+                for q in range(n):
+                    v += Bk[q, c] * SB[q, d]
+                H[c, d] = v
+            for b in range(n):
+                v = 0.0
+                for q in range(n):
+                    v += SB[q, c] * Ak[q, b]
+                F[c, b] = v
+        for a in range(m):                      # H = L L'
+            for b in range(a + 1):
+                v = 0.5 * (H[a, b] + H[b, a])
+                for q in range(b):
+                    v -= L[a, q] * L[b, q]
+                if a == b:
+                    if not (v > 0.0):
+                        return False
+                    L[a, a] = np.sqrt(v)
+                else:
+                    L[a, b] = v / L[b, b]
+        for b in range(n):                      # K[:, b] = -H^-1 F[:, b]
+            for a in range(m):
+                v = F[a, b]
+                for q in range(a):
+                    v -= L[a, q] * K[k, q, b]
+                K[k, a, b] = v / L[a, a]
+            for a in range(m - 1, -1, -1):
+                v = K[k, a, b]
+                for q in range(a + 1, m):
+                    v -= L[q, a] * K[k, q, b]
+                K[k, a, b] = v / L[a, a]
+            for a in range(m):
+                K[k, a, b] = -K[k, a, b]
+        for a in range(n):                      # Acl = A + B K
+            for b in range(n):
+                v = Ak[a, b]
+                for c in range(m):
+                    v += Bk[a, c] * K[k, c, b]
+                Acl[a, b] = v
+        for a in range(n):                      # W = S Acl
+            for b in range(n):
+                v = 0.0
+                for q in range(n):
+                    v += S[a, q] * Acl[q, b]
+                W[a, b] = v
+        for a in range(n):                      # S = Q + A' W, symmetrised
+            for b in range(a, n):
+                v1 = 0.0
+                v2 = 0.0
+                for q in range(n):
+                    v1 += Ak[q, a] * W[q, b]
+                    v2 += Ak[q, b] * W[q, a]
+                S[a, b] = Q[a, b] + 0.5 * (v1 + v2)
+                S[b, a] = S[a, b]
+    return True
+
+
+_riccati_gains_jit = _njit(_riccati_gains)
+
+
+def tv_lqr_gains(A, B, Q, R, S0):
+    """Compiled finite-horizon LQR gains (see :func:`steering.gains.tv_lqr`), or None
+    without Numba (or when a pivot fails: the caller's NumPy loop then raises)."""
+    if _off() or _riccati_gains_jit is None:
+        return None
+    A = np.ascontiguousarray(A, dtype=float)
+    B = np.ascontiguousarray(B, dtype=float)
+    T, n, m = B.shape
+    K = np.empty((T, m, n))
+    ok = _riccati_gains_jit(A, B, np.ascontiguousarray(Q, dtype=float),
+                            np.ascontiguousarray(R, dtype=float),
+                            np.ascontiguousarray(S0, dtype=float), K)
+    return K if ok else None
+
+
 def warm_up() -> None:
     """Load (or compile) every kernel once on tiny inputs, so that a planner's clock does not
     include loading the compiled code: :class:`bbt.engine.search.BeliefPlanner` calls this
@@ -595,9 +699,11 @@ def warm_up() -> None:
         e = np.eye(d)[None]
         e4 = e[None]
         kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
-               1.0, True, 0, 1, e4, e4, e4, e4)
+               1.0, True, 0, 1, e4, e4, e4, e4, np.zeros(1, np.int64))
     eye = np.eye(2)[None]
     idx = np.zeros(1, np.int64)
     _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)
+    e2 = np.eye(2)
+    _riccati_gains_jit(e2[None], e2[None, :, :1], e2, e2[:1, :1], e2, np.empty((1, 1, 2)))

@@ -126,6 +126,7 @@ class Propagator:
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
         self.ny = self.C.shape[0]
+        self._tv_cache: dict[int, tuple] = {}
 
     @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
@@ -141,6 +142,31 @@ class Propagator:
         _instr.count("propagations", len(edges))
         _instr.count("propagated_steps", res.steps)
         return res
+
+    def tv_arrays(self, edge: EdgeData):
+        """``(A, A + B K, G G', w K' (dt R) K)`` per step of ``edge`` (each (T, n, n); ``w``
+        the step durations over ``dt``), computed once per edge and kept: the batched
+        time-varying recursion stacks them instead of recomputing the products for every
+        (node, edge) pair."""
+        key = id(edge)
+        hit = self._tv_cache.get(key)
+        if hit is not None and hit[0] is edge:
+            return hit[1]
+        model, T, n = self.model, edge.T, self.n
+        A = np.broadcast_to(model.A, (T, n, n)) if edge.A is None else np.asarray(edge.A)
+        B = (np.broadcast_to(model.B, (T, *model.B.shape)) if edge.B is None
+             else np.asarray(edge.B))
+        K = np.asarray(edge.K)
+        K = np.broadcast_to(K, (T, *K.shape)) if K.ndim == 2 else K[:T]
+        Acl = A + B @ K
+        KRK = np.swapaxes(K, -1, -2) @ self.dtR @ K
+        if edge.dts is not None:
+            KRK = KRK * (np.asarray(edge.dts, dtype=float) / model.dt)[:, None, None]
+        GG = (np.broadcast_to(self.GG, (T, n, n)) if edge.G is None
+              else edge.G @ np.swapaxes(edge.G, -1, -2))
+        arrays = (A, Acl, GG, KRK)
+        self._tv_cache[key] = (edge, arrays)
+        return arrays
 
     def reference(self, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData) -> PathBeliefs:
         return propagate_reference(self, P0, Pt0, edge)
@@ -190,49 +216,50 @@ def propagate_batch(
     Ph = np.array(P0, dtype=float)[order] - Pt
     sorted_edges = [edges[i] for i in order]
 
-    # Stacked per-step data, padded to Tmax.
-    noise_var = np.zeros((N, Tmax + 1))
-    pos = np.zeros((N, Tmax + 1, 2))
-    clear = np.full((N, Tmax + 1), np.inf)
-    margin = prop.margin_sigma > 0 and all(e.depth is not None for e in sorted_edges)
+    # Stacked per-step data, padded to Tmax: once per distinct edge of the batch (the
+    # nodes of a vertex share its out-edges), then gathered per pair.
+    slot: dict[int, int] = {}
+    eidx = np.array([slot.setdefault(id(e), len(slot)) for e in sorted_edges], dtype=np.int64)
+    uniq = [None] * len(slot)
+    for j, e in zip(eidx.tolist(), sorted_edges, strict=True):
+        uniq[j] = e
+    U = len(uniq)
+    noise_var = np.zeros((U, Tmax + 1))
+    pos = np.zeros((U, Tmax + 1, 2))
+    clear = np.full((U, Tmax + 1), np.inf)
+    margin = prop.margin_sigma > 0 and all(e.depth is not None for e in uniq)
     if margin:
-        depth = np.full((N, Tmax + 1), np.inf)
+        depth = np.full((U, Tmax + 1), np.inf)
         out_var = np.array([e.out_var for e in sorted_edges], dtype=float)[:, None, None]
     # scatter the per-edge arrays (edge j fills row j, columns 0..T_j) in one call each
-    lens = Ts_sorted + 1
-    rows = np.repeat(np.arange(N), lens)
+    lens = np.array([e.T for e in uniq]) + 1
+    rows = np.repeat(np.arange(U), lens)
     cols = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-    noise_var[rows, cols] = np.concatenate([e.noise_var for e in sorted_edges])
-    pos[rows, cols] = np.concatenate([e.pos for e in sorted_edges])
-    clear[rows, cols] = np.concatenate([e.clearance for e in sorted_edges])
+    noise_var[rows, cols] = np.concatenate([e.noise_var for e in uniq])
+    pos[rows, cols] = np.concatenate([e.pos for e in uniq])
+    clear[rows, cols] = np.concatenate([e.clearance for e in uniq])
     if margin:
-        depth[rows, cols] = np.concatenate([e.depth for e in sorted_edges])
+        depth[rows, cols] = np.concatenate([e.depth for e in uniq])
+        depth = depth[eidx]
+    noise_var, pos, clear = noise_var[eidx], pos[eidx], clear[eidx]
     # The constant-gain fast path needs one gain for the whole batch.
     K0 = sorted_edges[0].K
     tv = not all(e.time_invariant and (e.K is K0 or np.array_equal(e.K, K0))
                  for e in sorted_edges)
     R = prop.dtR
     if tv:
-        m = R.shape[0]
-        A = np.zeros((N, Tmax, n, n))
-        B = np.zeros((N, Tmax, n, m))
-        K = np.zeros((N, Tmax, m, n))
-        GG = np.broadcast_to(prop.GG, (N, Tmax, n, n)).copy()
-        for j, e in enumerate(sorted_edges):
-            A[j, : e.T] = prop.model.A if e.A is None else e.A
-            B[j, : e.T] = prop.model.B if e.B is None else e.B
-            K[j, : e.T] = e.K
-            if e.G is not None:
-                GG[j, : e.T] = e.G @ np.swapaxes(e.G, -1, -2)
-        Acl = A + B @ K
-        KRK = np.swapaxes(K, -1, -2) @ R @ K
-        if any(e.dts is not None for e in sorted_edges):
-            # R = dt R: a step of duration dt_k weighs dt_k / dt of it
-            w = np.ones((N, Tmax))
-            for j, e in enumerate(sorted_edges):
-                if e.dts is not None:
-                    w[j, : e.T] = np.asarray(e.dts, dtype=float) / prop.model.dt
-            KRK = KRK * w[:, :, None, None]
+        # per-edge A, A + B K, G G' and the weighted K' R K (cached on the propagator),
+        # stacked once per distinct edge; pair i uses row eidx[i]
+        A = np.zeros((U, Tmax, n, n))
+        Acl = np.zeros((U, Tmax, n, n))
+        GG = np.zeros((U, Tmax, n, n))
+        KRK = np.zeros((U, Tmax, n, n))
+        for j, e in enumerate(uniq):
+            Ae, Acle, GGe, KRKe = prop.tv_arrays(e)
+            A[j, : e.T] = Ae
+            Acl[j, : e.T] = Acle
+            GG[j, : e.T] = GGe
+            KRK[j, : e.T] = KRKe
     else:
         # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
         # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
@@ -257,7 +284,8 @@ def propagate_batch(
     elif tv and c_is_identity and len(prop.pos) == 2:
         compiled = _kernels.propagate_time_varying(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
-            out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK)
+            out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK,
+            eidx=eidx)
     ix = np.ix_(prop.pos, prop.pos)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
@@ -277,8 +305,9 @@ def propagate_batch(
         steps += a
         Pt_a, Ph_a = Pt[:a], Ph[:a]
         if tv:
-            Ak, Aclk, GGk = A[:a, k], Acl[:a, k], GG[:a, k]
-            fb_cost[:a] += np.einsum("bij,bji->b", KRK[:a, k], Ph_a)
+            ea = eidx[:a]
+            Ak, Aclk, GGk = A[ea, k], Acl[ea, k], GG[ea, k]
+            fb_cost[:a] += np.einsum("bij,bji->b", KRK[ea, k], Ph_a)
             Pm = Ak @ Pt_a @ np.swapaxes(Ak, -1, -2) + GGk
         else:
             fb_cost[:a] += Ph_a.reshape(a, -1) @ KRK_flat

@@ -80,7 +80,7 @@ ENGINE_PARAMS = (
           "metric", ge=0, derived="1 for every state"),
     Param("bridge", "float", None, "fraction of the samples drawn by the bridge test for "
           "narrow passages (0: uniform sampling only)", ge=0, lt=1,
-          derived="1/3 when the map has obstacles, else 0"),
+          derived="1/3 when the widest route's narrowest gap is under half max_radius, else 0"),
     Param("bridge_std", "float", None, "standard deviation of the bridge test's offset, "
           "per position axis", gt=0, derived="0.5 x max_radius"),
     Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
@@ -199,7 +199,8 @@ class BeliefPlanner:
 
         method = self.method
         values = dict(self._declared)
-        self.scale = defaults.problem_scale(self.problem, values.get("metric_weights"))
+        self.scale = defaults.problem_scale(self.problem, values.get("metric_weights"),
+                                            passages=values.get("bridge", 0) is None)
         derived = defaults.derive_planner(values, self.scale, given=self._given)
         prov: dict[str, dict] = {}
         for k, v in values.items():
