@@ -155,8 +155,9 @@ def _parser() -> argparse.ArgumentParser:
     pb.add_argument("--json", type=Path, default=None, metavar="FILE")
 
     pg = sub.add_parser("plugins", help="list the registered planners, steering backends, "
-                        "models and chance evaluators with their parameters")
-    pg.add_argument("kind", nargs="?", choices=["planner", "steering", "model", "chance"],
+                        "models, chance evaluators and sensors with their parameters")
+    pg.add_argument("kind", nargs="?", choices=["planner", "steering", "model", "chance",
+                                                "sensor"],
                     default=None, help="only this kind (default: all)")
     pg.add_argument("--markdown", action="store_true", help="a Markdown table (the docs)")
 

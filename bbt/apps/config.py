@@ -25,7 +25,7 @@ from bbt.base.errors import BBTError, ConfigError, ModelError, ProblemError, Ste
 from bbt.base.method import Method
 from bbt.base.params import validate
 from bbt.base.problem import Goal, Problem, a_matrix
-from bbt.base.registry import CHANCE, MODELS, PLANNERS, STEERING
+from bbt.base.registry import CHANCE, MODELS, PLANNERS, SENSORS, STEERING
 from bbt.engine.goal import goal_constraint
 
 __all__ = ["ConfigError", "load_problem", "problem_from_dict", "parse_toml", "apply_overrides"]
@@ -112,7 +112,14 @@ class NoiseCfg(_Strict):
 
 
 class SensingCfg(_Strict):
-    noise_std: Positive | None = None          # default 1.0; a standard deviation
+    """``[sensing]``: ``type`` names a registered sensor (default ``gps_regions``, the
+    information regions); the other keys are its parameters (``bbt plugins sensor``)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    type: str = "gps_regions"
+    # default 1.0; a standard deviation (a table or list of expressions for the sensors
+    # that declare noise_std: landmarks, symbolic)
+    noise_std: Positive | dict[str, str | Number] | list[str | Number] | None = None
     noise_var: Positive | None = None          # or its variance
     margin_sigma: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 1.0
     regions: list[Region] = []
@@ -241,7 +248,8 @@ def _plugin_params(registry, name: str, values: dict, where: str, fixed=(),
             if others and lenient:
                 del values[key]
             elif others:
-                kind = {"model": "type", "steering": "backend", "chance": "method"}[where]
+                kind = {"model": "type", "steering": "backend", "chance": "method",
+                        "sensing": "type"}[where]
                 which = " | ".join(f'"{o}"' for o in others)
                 raise ProblemError(f"{where}.{key}", f"only for {kind} = {which}, not {name!r}")
     try:
@@ -328,6 +336,48 @@ def _method(cfg: ProblemCfg, n: int, m: int) -> Method:
         raise ProblemError(field if "." in field else "planner", msg) from None
 
 
+_SENSING_KEYS = ("type", "noise_std", "noise_var", "margin_sigma", "regions")
+
+
+def _build_sensor(cfg: ProblemCfg, model):
+    """``[sensing]``: the registered sensor ``type`` built for the model (None for the
+    default ``gps_regions``, which the engine handles as before) and the noise standard
+    deviation outside the information regions."""
+    sc = cfg.sensing
+    st = sc.type
+    if st not in SENSORS:
+        _unknown("sensing.type", st, SENSORS)
+    st = SENSORS.normalise(st)
+    own = SENSORS.params(st)
+    values = dict(sc.model_extra or {})
+    numeric = not isinstance(sc.noise_std, dict | list)
+    if "noise_std" in own:
+        if sc.noise_var is not None:
+            raise ProblemError("sensing.noise_var", f"not for type = {st!r} (give noise_std)")
+        if sc.noise_std is not None:
+            values["noise_std"] = sc.noise_std
+        default_std = 1.0
+    else:
+        if not numeric:
+            raise ProblemError("sensing.noise_std", f"expected a number for type = {st!r}, "
+                                                    f"got {sc.noise_std!r}")
+        default_std = _std_or_var("sensing", sc.noise_std, sc.noise_var, 1.0)
+    if st != "gps_regions" and sc.regions:
+        raise ProblemError("sensing.regions", f'only for type = "gps_regions", not {st!r}')
+    params = _plugin_params(SENSORS, st, values, "sensing", fixed=_SENSING_KEYS)
+    for key, p in own.items():
+        if p.required and key not in params:
+            raise ProblemError(f"sensing.{key}", f"required for type = {st!r} ({p.doc})")
+    if "noise_std" not in own:
+        params["noise_std"] = default_std
+    if st == "gps_regions":
+        return None, default_std
+    try:
+        return SENSORS.get(st)(model, **params), default_std
+    except ModelError as exc:
+        raise ProblemError("sensing." + exc.field, exc.message) from None
+
+
 def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     from bbt.engine.environment import Environment
 
@@ -338,7 +388,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     regions = [(r.geometry(f"sensing.regions[{i}]"),
                 _std_or_var(f"sensing.regions[{i}]", r.noise_std, r.noise_var))
                for i, r in enumerate(cfg.sensing.regions)]
-    default_std = _std_or_var("sensing", cfg.sensing.noise_std, cfg.sensing.noise_var, 1.0)
+    sensor, default_std = _build_sensor(cfg, model)
     try:
         env = Environment(cfg.environment.bounds, obstacles, regions,
                           default_noise_std=default_std)
@@ -364,7 +414,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
                      if cfg.goal.max_cov is not None else None)),
         delta=cfg.chance.delta, sample_low=np.asarray(cfg.sampling.low, float),
         sample_high=np.asarray(cfg.sampling.high, float),
-        sensing_margin=cfg.sensing.margin_sigma, source=source,
+        sensing_margin=cfg.sensing.margin_sigma, source=source, sensor=sensor,
     )
     method.weights(problem)                 # controller.Q / R: symmetric PSD / PD
     try:

@@ -9,7 +9,8 @@ __all__ = ["plugins_markdown", "plugins_text", "TABLE_KEYS"]
 
 #: The problem-file table and key that select a plugin of each kind.
 TABLE_KEYS = {"planner": "[planner] name", "steering": "[steering] backend",
-              "model": "[model] type", "chance": "[chance] method"}
+              "model": "[model] type", "chance": "[chance] method",
+              "sensor": "[sensing] type"}
 
 
 def _kinds(kinds):

@@ -83,6 +83,9 @@ class Problem:
     sample_high: np.ndarray
     sensing_margin: float = 1.0
     source: str = "<python>"
+    # the measurement model (a SENSORS plugin, bbt.engine.sensing); None: the environment's
+    # information regions (gps_regions) with the model's C, as before
+    sensor: Any = None
 
     def __post_init__(self) -> None:
         n = self.model.n
@@ -149,6 +152,11 @@ class Problem:
         if not (np.isfinite(self.sensing_margin) and self.sensing_margin >= 0):
             raise ProblemError("sensing.margin_sigma",
                                f"must be a finite number >= 0, got {self.sensing_margin}")
+        if self.sensor is not None and not getattr(self.sensor, "uses_environment", False):
+            for member in ("ny", "jacobian", "noise_std", "availability", "constant"):
+                if not hasattr(self.sensor, member):
+                    raise ProblemError("sensing", f"the sensor {self.sensor!r} has no "
+                                                  f"{member!r} (see bbt.engine.sensing)")
         object.__setattr__(self, "x0", x0)
         object.__setattr__(self, "P0", P0)
         object.__setattr__(self, "Pt0", Pt0)

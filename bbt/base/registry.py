@@ -27,7 +27,8 @@ from typing import Any
 from bbt.base.errors import BBTError, SteeringError, UnknownPluginError
 from bbt.base.params import Param, declared, validate
 
-__all__ = ["Registry", "Entry", "PLANNERS", "STEERING", "MODELS", "CHANCE", "REGISTRIES",
+__all__ = ["Registry", "Entry", "PLANNERS", "STEERING", "MODELS", "CHANCE", "SENSORS",
+           "REGISTRIES",
            "load_plugins"]
 
 #: Modules that register the built-in plugins (imported on the first registry lookup).
@@ -228,6 +229,7 @@ PLANNERS = Registry("planner", "planner")
 STEERING = Registry("steering backend", "steering", error=SteeringError)
 MODELS = Registry("model", "model")
 CHANCE = Registry("chance evaluator", "chance")
+SENSORS = Registry("sensor", "sensing")
 REGISTRIES: dict[str, Registry] = {"planner": PLANNERS, "steering": STEERING,
-                                   "model": MODELS, "chance": CHANCE}
+                                   "model": MODELS, "chance": CHANCE, "sensor": SENSORS}
 

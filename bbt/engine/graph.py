@@ -83,8 +83,12 @@ class Graph:
     def __init__(
         self, steering, environment, model, sampler: Sampler, *,
         gamma: float = 10.0, max_radius: float = 3.0, max_neighbors: int | None = 20,
-        metric_weights=None,
+        metric_weights=None, sensor=None,
     ) -> None:
+        from bbt.engine.sensing import is_environment_sensor
+
+        # a sensor other than gps_regions (bbt.engine.sensing): evaluated along every edge
+        self.sensor = None if is_environment_sensor(sensor) else sensor
         self.steering = steering
         self.env = environment
         self.model = model
@@ -158,10 +162,14 @@ class Graph:
         P = np.concatenate([pos[k] for k in keep])
         splits = np.cumsum([pos[k].shape[0] for k in keep])[:-1]
         clear = np.split(self.env.clearance(P), splits)
-        std = np.split(self.env.sensing_std(P), splits)
-        depth = np.split(self.env.sensing_depth(P), splits)
+        sensed = None
+        if self.sensor is None:
+            std = np.split(self.env.sensing_std(P), splits)
+            depth = np.split(self.env.sensing_depth(P), splits)
+            out_var = float(self.env.default_noise_std) ** 2
+        else:
+            sensed = self._sense([edges[k].states for k in keep], splits)
         ti_cap = Capability.TIME_INVARIANT_GAINS in self.steering.capabilities
-        out_var = float(self.env.default_noise_std) ** 2
         for j, k in enumerate(keep):
             edge = edges[k]
             gains = np.asarray(edge.gains)
@@ -171,14 +179,34 @@ class Graph:
                 # recognise a batch with a single gain by identity
                 K = gains[0]
                 K = self._gain_pool.setdefault((K.shape, K.tobytes()), K)
+            if sensed is None:
+                sensing = dict(noise_var=std[j] * std[j], depth=depth[j], out_var=out_var)
+            else:
+                sensing = sensed[j]
             data = EdgeData(
-                T=edge.steps, pos=pos[k], clearance=clear[j], noise_var=std[j] * std[j],
+                T=edge.steps, pos=pos[k], clearance=clear[j],
                 cost=float(edge.cost), K=K if ti else gains,
-                A=edge.A, B=edge.B, G=edge.G, dts=edge.dts, time_invariant=ti,
-                depth=depth[j], out_var=out_var,
+                A=edge.A, B=edge.B, G=edge.G, dts=edge.dts, time_invariant=ti, **sensing,
             )
             out[idx[k]] = (edge, data)
         return out
+
+    def _sense(self, states: list[np.ndarray], splits) -> list[dict]:
+        """The sensor along the nominal paths: per path, the EdgeData fields (a constant
+        sensor: its one noise variance; otherwise C_k, R_k and the availability)."""
+        const = self.sensor.constant()
+        if const is not None:
+            var = float(const[1]) ** 2
+            return [dict(noise_var=np.full(x.shape[0], var)) for x in states]
+        from bbt.engine.sensing import track
+
+        tr = track(self.sensor, np.concatenate(states))
+        H = np.split(tr.H, splits)
+        V = np.split(tr.var, splits)
+        g = np.split(tr.g, splits) if tr.g is not None else [None] * len(states)
+        dg = np.split(tr.dg, splits) if tr.dg is not None else [None] * len(states)
+        return [dict(noise_var=V[j].min(axis=1), H=H[j], Rvar=V[j], avail_g=g[j],
+                     avail_dg=dg[j]) for j in range(len(states))]
 
     def add_edge(self, a: int, b: int, steered) -> int:
         edge, data = steered

@@ -47,6 +47,7 @@ import numpy as np
 
 from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
+from bbt.engine.sensing import available_rows, masked
 
 __all__ = ["EdgeData", "BatchResult", "PathBeliefs", "propagate_batch", "propagate_reference"]
 
@@ -80,6 +81,13 @@ class EdgeData:
     time_invariant: bool = True
     depth: np.ndarray | None = None      # (T+1,) depth of the nominal inside its region
     out_var: float | None = None         # sensing variance outside every region
+    # A nonlinear sensor (bbt.engine.sensing), linearised on the nominal: C_k (T+1, ny, n),
+    # the variance of every row (T+1, ny) and the availability condition g (T+1, ny) with
+    # its gradient (T+1, ny, n) (row measured where g <= 0).  None: the constant C.
+    H: np.ndarray | None = None
+    Rvar: np.ndarray | None = None
+    avail_g: np.ndarray | None = None
+    avail_dg: np.ndarray | None = None
 
 
 @dataclass
@@ -108,12 +116,17 @@ class PathBeliefs:
     probs: np.ndarray   # (T+1,) collision probability at each step (probs[0] = 0, not checked)
     cost: float         # cost added along the edge
     noise_var: np.ndarray | None = None   # (T+1,) sensing variance the prediction assumed
+    #                                       (with a sensor: the smallest over the rows used)
+    avail: np.ndarray | None = None       # (T+1, ny) rows the prediction used (a sensor)
 
 
 class Propagator:
     """Batched belief propagation for one problem (model, controller R, chance constraint)."""
 
-    def __init__(self, model, R: np.ndarray, chance, margin_sigma: float = 0.0) -> None:
+    def __init__(self, model, R: np.ndarray, chance, margin_sigma: float = 0.0,
+                 sensor=None) -> None:
+        from bbt.engine.sensing import is_environment_sensor
+
         if not (margin_sigma >= 0 and np.isfinite(margin_sigma)):
             raise ValueError(f"margin_sigma must be a finite number >= 0, got {margin_sigma}")
         self.margin_sigma = float(margin_sigma)
@@ -125,7 +138,16 @@ class Propagator:
         self.GG = model.G @ model.G.T
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
-        self.ny = self.C.shape[0]
+        # ekf: the edges carry C_k and R_k of a sensor (EdgeData.H); otherwise one constant C
+        self.sensor = None if is_environment_sensor(sensor) else sensor
+        self.ekf = False
+        if self.sensor is not None:
+            const = self.sensor.constant()
+            if const is not None:
+                self.C = np.asarray(const[0], dtype=float)
+            else:
+                self.ekf = True
+        self.ny = int(self.sensor.ny) if self.ekf else self.C.shape[0]
 
     @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
@@ -164,6 +186,28 @@ def sensing_variance(prop, edge: EdgeData, k: int, P_prior: np.ndarray) -> float
         if edge.depth[k] < prop.margin_sigma * np.sqrt(max(lam, 0.0)):
             return float(edge.out_var)
     return float(edge.noise_var[k])
+
+
+def _stack_sensor(sorted_edges, rows, cols, N, Tmax, n, ny):
+    """The sensor's C_k, variances and availability of every edge, padded to Tmax (unit
+    variance, zero C beyond an edge's end, where the pair is no longer active)."""
+    for e in sorted_edges:
+        if e.H is None:
+            raise ValueError("an edge without the sensor's C_k in a batch propagated with a "
+                             "sensor (EdgeData.H is None)")
+    Hs = np.zeros((N, Tmax + 1, ny, n))
+    Vs = np.ones((N, Tmax + 1, ny))
+    Hs[rows, cols] = np.concatenate([e.H for e in sorted_edges])
+    Vs[rows, cols] = np.concatenate([e.Rvar for e in sorted_edges])
+    has_g = sorted_edges[0].avail_g is not None
+    Gs = DGs = None
+    if has_g:
+        q = sorted_edges[0].avail_g.shape[-1]
+        Gs = np.full((N, Tmax + 1, ny, q), np.inf)
+        DGs = np.zeros((N, Tmax + 1, ny, q, n))
+        Gs[rows, cols] = np.concatenate([e.avail_g for e in sorted_edges])
+        DGs[rows, cols] = np.concatenate([e.avail_dg for e in sorted_edges])
+    return Hs, Vs, Gs, DGs, has_g
 
 
 def propagate_batch(
@@ -245,11 +289,16 @@ def propagate_batch(
         GG_flat = prop.GG.reshape(-1)
     C = prop.C
     eye_ny = np.eye(ny)
-    c_is_identity = C.shape == (n, n) and np.array_equal(C, np.eye(n))
+    ekf = prop.ekf
+    c_is_identity = (not ekf) and C.shape == (n, n) and np.array_equal(C, np.eye(n))
+    if ekf:
+        Hs, Vs, Gs, DGs, has_g = _stack_sensor(sorted_edges, rows, cols, N, Tmax, n, ny)
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
     compiled = None
-    if not tv and c_is_identity and len(prop.pos) == 2:
+    if ekf:
+        pass                    # the EKF recursion runs in the NumPy loop below
+    elif not tv and c_is_identity and len(prop.pos) == 2:
         compiled = _kernels.propagate_time_invariant(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
@@ -294,7 +343,19 @@ def propagate_batch(
             lam = _lam_max2((AclPhAcl + Pm)[(slice(None), *ix)])
             trust = depth[:a, k + 1] >= prop.margin_sigma * np.sqrt(lam)
             var = np.where(trust[:, None, None], var, out_var[:a])
-        if c_is_identity:
+        if ekf:
+            # C_k, R_k of the sensor at the nominal; unavailable rows removed exactly
+            Ck, vk = Hs[:a, k + 1], Vs[:a, k + 1]
+            if has_g:
+                av = available_rows(Gs[:a, k + 1], DGs[:a, k + 1], AclPhAcl + Pm,
+                                    prop.margin_sigma)
+                Ck, vk = masked(Ck, vk, av)
+            CPm = Ck @ Pm
+            S = CPm @ np.swapaxes(Ck, -1, -2) + vk[:, :, None] * eye_ny
+            LT = np.linalg.solve(S, CPm)               # (a, ny, n) = L'
+            LCPm = np.swapaxes(LT, -1, -2) @ CPm       # L C Pm
+            Pt_new = _sym(Pm - LCPm)
+        elif c_is_identity:
             # S = Pm + v I,  P~+ = (I - L) Pm = v S^-1 Pm,  L C Pm = Pm - P~+
             Pt_new = _sym(var * np.linalg.solve(Pm + var * eye_ny, Pm))
             LCPm = Pm - Pt_new
@@ -344,7 +405,9 @@ def propagate_reference(
     model = prop.model
     T, n = edge.T, prop.n
     C = prop.C
-    ny = C.shape[0]
+    ny = prop.ny
+    ekf = prop.ekf
+    avail = np.zeros((T + 1, ny), dtype=bool) if ekf else None
     P = np.zeros((T + 1, n, n))
     Pt = np.zeros((T + 1, n, n))
     Ph = np.zeros((T + 1, n, n))
@@ -364,9 +427,22 @@ def propagate_reference(
         cost += w * float(np.trace(K.T @ prop.dtR @ K @ Ph[k]))
         Pm = A @ Pt[k] @ A.T + G @ G.T
         Acl = A + B @ K
-        var = sensing_variance(prop, edge, k + 1, Acl @ Ph[k] @ Acl.T + Pm)
-        used_var[k + 1] = var
-        S = C @ Pm @ C.T + var * np.eye(ny)
+        if ekf:
+            C, var = edge.H[k + 1], edge.Rvar[k + 1]
+            if edge.avail_g is not None:
+                av = available_rows(edge.avail_g[k + 1], edge.avail_dg[k + 1],
+                                    Acl @ Ph[k] @ Acl.T + Pm, prop.margin_sigma)
+                C, var = masked(C, var, av)
+                avail[k + 1] = av
+            else:
+                avail[k + 1] = True
+            used = var[avail[k + 1]]
+            used_var[k + 1] = used.min() if used.size else np.inf
+            S = C @ Pm @ C.T + np.diag(var)
+        else:
+            var = sensing_variance(prop, edge, k + 1, Acl @ Ph[k] @ Acl.T + Pm)
+            used_var[k + 1] = var
+            S = C @ Pm @ C.T + var * np.eye(ny)
         Lk = Pm @ C.T @ np.linalg.inv(S)
         L[k] = Lk
         Pt[k + 1] = (np.eye(n) - Lk @ C) @ Pm
@@ -378,4 +454,5 @@ def propagate_reference(
         probs[1:] = prop.chance.probabilities(
             edge.pos[1:], np.array([Pk[ix] for Pk in P[1:]]), edge.clearance[1:]
         )
-    return PathBeliefs(P=P, Pt=Pt, Phat=Ph, L=L, probs=probs, cost=cost, noise_var=used_var)
+    return PathBeliefs(P=P, Pt=Pt, Phat=Ph, L=L, probs=probs, cost=cost, noise_var=used_var,
+                       avail=avail)

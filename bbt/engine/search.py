@@ -158,10 +158,12 @@ class BeliefPlanner:
                                self.model.position, seed=self.seed)
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
-                           metric_weights=s.metric_weights)
+                           metric_weights=s.metric_weights,
+                           sensor=getattr(problem, "sensor", None))
         self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel)
         self.prop = Propagator(self.model, self.R, self.chance,
-                               margin_sigma=problem.sensing_margin)
+                               margin_sigma=problem.sensing_margin,
+                               sensor=getattr(problem, "sensor", None))
         self.stats = RunStats()
         self.v_start = self.graph.add_vertex(problem.x0)
         self.v_goal = self.graph.add_vertex(problem.goal.state)
