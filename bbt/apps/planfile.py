@@ -95,7 +95,9 @@ def load_plan(path: str | Path):
         raise PlanFileError(str(exc)) from None
     pl = doc["plan"]
     n, m = problem.model.n, problem.model.m
-    ny = problem.model.C.shape[0]
+    from bbt.engine.sensing import measurement_matrix_rows
+
+    ny = measurement_matrix_rows(problem.model, problem.sensor)
     arrays = {}
     try:
         for k in _ARRAYS:

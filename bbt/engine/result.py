@@ -37,6 +37,9 @@ class PlanPath:
     A: np.ndarray | None = None   # (N, n, n) linearisation, when the model is nonlinear
     B: np.ndarray | None = None
     goal_probability: float | None = None   # P(final position in the goal region)
+    # with a sensor (bbt.engine.sensing): (N+1, ny) the rows the prediction used at every
+    # step (not saved in plan files; the simulator re-evaluates them at the nominal)
+    sensor_rows: np.ndarray | None = None
 
     @property
     def max_collision_probability(self) -> float:
@@ -179,6 +182,8 @@ def build_path(pl, sol) -> PlanPath:
     Ps.append(P[None])
     Pts.append(Pt[None])
     probs.append(np.array([pl.start_prob]))
+    ekf = pl.prop.ekf
+    rows = []
     stds.append(pl.env.sensing_std(pl.problem.x0[list(model.position)][None]))
     starts = [0]
     cost = 0.0
@@ -192,7 +197,17 @@ def build_path(pl, sol) -> PlanPath:
         controls.append(e.controls)
         gains.append(np.broadcast_to(e.gains, (data.T, model.m, model.n)))
         kal.append(pb.L)
-        stds.append(np.sqrt(pb.noise_var[1:]))
+        if ekf:
+            # a summary for plots: the smallest std of the rows used (of all rows at the
+            # steps without any)
+            nv = np.where(np.isfinite(pb.noise_var), pb.noise_var, data.Rvar.min(axis=1))
+            if not rows:
+                stds[0] = np.sqrt(nv[:1])
+                rows.append(pb.avail[:1])
+            rows.append(pb.avail[1:])
+            stds.append(np.sqrt(nv[1:]))
+        else:
+            stds.append(np.sqrt(pb.noise_var[1:]))
         dts.append(np.full(data.T, model.dt) if e.dts is None else np.asarray(e.dts))
         Ps.append(pb.P[1:])
         Pts.append(pb.Pt[1:])
@@ -207,7 +222,7 @@ def build_path(pl, sol) -> PlanPath:
     gc = pl.goal_constraint
     goal_prob = (gc.probability_inside(pl.problem.goal.state, P)
                  if gc.region is not None else None)
-    ny = model.C.shape[0]
+    ny = pl.prop.ny
     return PlanPath(
         vertex_ids=list(sol.vertex_ids),
         vertices=np.array([g.states[v] for v in sol.vertex_ids]),
@@ -217,5 +232,5 @@ def build_path(pl, sol) -> PlanPath:
         noise_std=cat(stds), dts=cat(dts) if dts else np.zeros(0),
         P=cat(Ps), Pt=cat(Pts), probs=cat(probs), edge_starts=starts, cost=float(cost),
         A=cat(As) if nonlinear and As else None, B=cat(Bs) if nonlinear and Bs else None,
-        goal_probability=goal_prob,
+        goal_probability=goal_prob, sensor_rows=cat(rows) if rows else None,
     )

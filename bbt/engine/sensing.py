@@ -48,12 +48,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SensorTrack", "track", "available_rows", "is_environment_sensor"]
+__all__ = ["SensorTrack", "track", "available_rows", "is_environment_sensor",
+           "measurement_matrix_rows"]
 
 
 def is_environment_sensor(sensor) -> bool:
     """True when ``sensor`` is absent or is ``gps_regions`` (today's region sensing)."""
     return sensor is None or bool(getattr(sensor, "uses_environment", False))
+
+
+def measurement_matrix_rows(model, sensor) -> int:
+    """The number of measurement rows ``ny`` the plan's Kalman gains have."""
+    if is_environment_sensor(sensor):
+        return int(np.asarray(model.C).shape[0])
+    const = sensor.constant()
+    return int(np.asarray(const[0]).shape[0]) if const is not None else int(sensor.ny)
 
 
 @dataclass(frozen=True, eq=False)

@@ -222,9 +222,19 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
     if noise_at not in ("true", "nominal"):
         raise ValueError("noise_at must be 'true' or 'nominal'")
     model, env = problem.model, problem.environment
+    from bbt.engine.sensing import is_environment_sensor
+
+    sensor = getattr(problem, "sensor", None)
+    if not is_environment_sensor(sensor):
+        const = sensor.constant()
+        if const is None:
+            return _simulate_ekf(path, problem, sensor, runs, seed, noise_at)
     rng = np.random.default_rng(seed)
     n = model.n
     C = np.asarray(model.C, float)
+    const_std = None
+    if not is_environment_sensor(sensor):       # a constant sensor (full_state)
+        C, const_std = np.asarray(const[0], float), float(const[1])
     ny = C.shape[0]
     pos = list(model.position)
     xs = path.states
@@ -255,7 +265,9 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
         # Kalman filter on the error e = x - x_bar.
         xhat_m = xhat @ A.T + (u - path.controls[k]) @ B.T
         Pm = A @ Pf @ A.T + (GG * (path.dts[k] / model.dt) if step_dt else GG)
-        if noise_at == "true":
+        if const_std is not None:
+            sig = np.full(runs, const_std)
+        elif noise_at == "true":
             sig = env.sensing_std(np.ascontiguousarray(x[:, pos]))
         else:  # exactly what the prediction assumed at this step
             sig = np.full(runs, float(path.noise_std[k + 1]))
@@ -272,6 +284,13 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
         Pf = 0.5 * (Pf + np.swapaxes(Pf, -1, -2))
         traj[:, k + 1] = x
         est_err[:, k + 1] = e_true - xhat
+    return _result(problem, path, traj, est_err, runs)
+
+
+def _result(problem, path, traj, est_err, runs) -> SimulationResult:
+    model, env = problem.model, problem.environment
+    pos = list(model.position)
+    xs = path.states
     collided = env.in_collision(np.ascontiguousarray(traj[:, :, pos]))
     err = _wrap_errors(model, traj - xs[None])
     emp = np.einsum("rki,rkj->kij", err - err.mean(0), err - err.mean(0)) / max(runs - 1, 1)
@@ -299,3 +318,92 @@ def _takes_dt(model) -> bool:
         return "dt" in inspect.signature(model.step).parameters
     except (TypeError, ValueError):
         return False
+
+
+def _simulate_ekf(path, problem, sensor, runs: int, seed: int, noise_at: str
+                  ) -> SimulationResult:
+    """Closed loop with a nonlinear sensor and an extended Kalman filter.
+
+    The true state moves with the model's nonlinear dynamics; the sensor returns
+    ``y = h(x) + D(x) v`` for the rows available at the *true* state (``g(x) <= 0``: a
+    landmark out of range gives no reading); ``D`` at the true state, or at the nominal with
+    ``noise_at="nominal"`` (then also the rows the prediction used, ``path.sensor_rows``,
+    or those available at the nominal for a plan read from a file).  The filter is a real
+    EKF on the full estimate ``x_est``: it predicts with ``f(x_est, u)`` and
+    ``A(x_est, u)`` (the model's ``linearize``; a linear model's ``A``), and updates with
+    ``C = dh/dx(x_est-)``, ``R = D(x_est-)^2`` and the innovation ``y - h(x_est-)`` (angle
+    rows wrapped) on the rows that were measured.  The policy applies
+    ``u = u_bar + K (x_est - x_bar)``.
+    """
+    model = problem.model
+    rng = np.random.default_rng(seed)
+    n, ny = model.n, int(sensor.ny)
+    xs = path.states
+    N = len(path.controls)
+    Ph0 = problem.P0 - problem.Pt0
+    xhat = rng.multivariate_normal(np.zeros(n), Ph0, size=runs, method="eigh")
+    xerr = xhat + rng.multivariate_normal(np.zeros(n), problem.Pt0, size=runs, method="eigh")
+    x = xs[0] + xerr
+    x_est = xs[0] + xhat
+    Pf = np.broadcast_to(problem.Pt0, (runs, n, n)).copy()
+    traj = np.empty((runs, N + 1, n))
+    traj[:, 0] = x
+    est_err = np.empty((runs, N + 1, n))
+    est_err[:, 0] = xerr - xhat
+    linear = model.is_linear
+    step_dt = not linear and _takes_dt(model)
+    lin = getattr(model, "linearize", None)
+    GG = model.G @ model.G.T
+    eye = np.eye(ny)
+    ang = list(sensor.angle_rows)
+    w0 = np.zeros((runs, model.G.shape[1]))
+    for k in range(N):
+        K = path.gains[k]
+        u = path.controls[k] + xhat @ K.T
+        w = rng.standard_normal((runs, model.G.shape[1]))
+        kw = {"dt": path.dts[k]} if step_dt else {}
+        x = model.step(x, u, w, **kw)
+        # EKF prediction at the estimate
+        if linear:
+            A = np.broadcast_to(model.A, (runs, n, n))
+        elif lin is not None:
+            A = lin(x_est, u, None if not step_dt else np.full(runs, path.dts[k]))[0]
+        else:
+            A = np.broadcast_to(path.A[k], (runs, n, n))
+        x_est = model.step(x_est, u, w0, **kw)
+        Pm = A @ Pf @ np.swapaxes(A, -1, -2) + (GG * (path.dts[k] / model.dt)
+                                                 if step_dt else GG)
+        # the measurement, at the true state
+        if noise_at == "true":
+            sd = sensor.noise_std(x)
+            av = sensor.availability(x)
+            avail = (np.ones((runs, ny), bool) if av is None
+                     else (np.asarray(av[0]) <= 0).all(axis=-1))
+        else:
+            xb = xs[k + 1][None]
+            sd = np.broadcast_to(sensor.noise_std(xb), (runs, ny))
+            if path.sensor_rows is not None:
+                rows = path.sensor_rows[k + 1]
+            else:
+                av = sensor.availability(xb)
+                rows = (np.ones(ny, bool) if av is None
+                        else (np.asarray(av[0][0]) <= 0).all(axis=-1))
+            avail = np.broadcast_to(rows, (runs, ny))
+        y = sensor.measure(x) + rng.standard_normal((runs, ny)) * sd
+        # EKF update at the predicted estimate, on the rows measured
+        H = np.where(avail[..., None], sensor.jacobian(x_est), 0.0)
+        var = np.where(avail, sensor.noise_std(x_est) ** 2, 1.0)
+        innov = y - sensor.measure(x_est)
+        if ang:
+            innov[:, ang] = wrap_angle(innov[:, ang])
+        innov = np.where(avail, innov, 0.0)
+        HPm = H @ Pm
+        S = HPm @ np.swapaxes(H, -1, -2) + var[:, :, None] * eye
+        LT = np.linalg.solve(S, HPm)
+        x_est = x_est + np.einsum("rji,rj->ri", LT, innov)
+        Pf = Pm - np.swapaxes(LT, -1, -2) @ HPm
+        Pf = 0.5 * (Pf + np.swapaxes(Pf, -1, -2))
+        xhat = _wrap_errors(model, x_est - xs[k + 1])
+        traj[:, k + 1] = x
+        est_err[:, k + 1] = _wrap_errors(model, x - xs[k + 1]) - xhat
+    return _result(problem, path, traj, est_err, runs)
