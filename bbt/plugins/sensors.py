@@ -87,15 +87,59 @@ class FullState:
         return np.eye(self.n), self.std
 
 
-def _range_function(text, field: str) -> ca.Function:
-    """A noise expression of the range ``r`` as a CasADi function."""
-    r = ca.SX.sym("r")
+#: NumPy twins of the whitelisted functions (bbt.plugins.models.symbolic.FUNCTIONS).
+_NP_FUNCS = {
+    "sin": np.sin, "cos": np.cos, "tan": np.tan, "asin": np.arcsin, "acos": np.arccos,
+    "atan": np.arctan, "atan2": np.arctan2, "sinh": np.sinh, "cosh": np.cosh,
+    "tanh": np.tanh, "exp": np.exp, "log": np.log, "sqrt": np.sqrt, "abs": np.abs,
+    "fabs": np.abs, "sign": np.sign, "fmin": np.fmin, "fmax": np.fmax, "min": np.fmin,
+    "max": np.fmax, "hypot": np.hypot, "sq": np.square,
+}
+_NP_OPS = {ast.Add: np.add, ast.Sub: np.subtract, ast.Mult: np.multiply,
+           ast.Div: np.divide, ast.Pow: np.power}
+
+
+def _numpy_function(text: str, name: str, field: str):
+    """A whitelisted expression of one variable ``name`` as a vectorised NumPy function.
+
+    The text is first checked by :func:`parse_expression` (which refuses everything
+    outside the whitelist); the checked tree is then evaluated node by node with the NumPy
+    twins of the allowed functions (CasADi's per-point calls cost microseconds each, which
+    the range noise of thousands of closed-loop runs per step cannot afford)."""
+    from bbt.plugins.models.symbolic import CONSTANTS
+
+    parse_expression(text, {name: ca.SX.sym(name)}, field=field)
+    tree = ast.parse(text.strip(), mode="eval").body
+
+    def ev(node, v):
+        if isinstance(node, ast.Constant):
+            return float(node.value)
+        if isinstance(node, ast.Name):
+            return v if node.id == name else CONSTANTS[node.id]
+        if isinstance(node, ast.BinOp):
+            return _NP_OPS[type(node.op)](ev(node.left, v), ev(node.right, v))
+        if isinstance(node, ast.UnaryOp):
+            x = ev(node.operand, v)
+            return -x if isinstance(node.op, ast.USub) else x
+        return _NP_FUNCS[node.func.id](*(ev(a, v) for a in node.args))
+
+    def fn(v):
+        v = np.asarray(v, dtype=float)
+        with np.errstate(all="ignore"):
+            return np.broadcast_to(np.asarray(ev(tree, v), dtype=float), v.shape)
+
+    return fn
+
+
+def _range_function(text, field: str):
+    """A noise expression of the range ``r`` (or a number) as a vectorised function."""
     if isinstance(text, bool) or not isinstance(text, str | int | float):
         raise ModelError(field, f"expected an expression of r (a string) or a number, got "
                                 f"{text!r}")
-    expr = ca.SX(float(text)) if not isinstance(text, str) else parse_expression(
-        text, {"r": r}, field=field)
-    return ca.Function("std", [r], [expr])
+    if not isinstance(text, str):
+        c = float(text)
+        return lambda v: np.full(np.shape(v), c)
+    return _numpy_function(text, "r", field)
 
 
 class Landmarks:
@@ -164,7 +208,7 @@ class Landmarks:
         rmax = self.max_range if self.max_range is not None else 1e3
         rs = np.linspace(0.0, rmax, 201)
         for kind, fn in self._std.items():
-            v = np.asarray(fn(rs[None, :]), dtype=float).ravel()
+            v = fn(rs)
             if not (np.isfinite(v).all() and (v > 0).all()):
                 bad = float(rs[np.flatnonzero(~(np.isfinite(v) & (v > 0)))[0]])
                 raise ModelError(f"noise_std.{kind}", f"must be positive and finite for "
@@ -219,16 +263,12 @@ class Landmarks:
 
     def noise_std(self, X):
         _, r, _ = self._geometry(X)
-        M, nl = r.shape
-        flat = r.reshape(1, -1)
-        return self._rows({m: np.asarray(fn(flat), dtype=float).reshape(M, nl)
-                           for m, fn in self._std.items()})
+        return self._rows({m: fn(r) for m, fn in self._std.items()})
 
     def availability(self, X):
         if self.max_range is None and self.fov is None:
             return None
         d, r, b = self._geometry(X)
-        M, nl = r.shape
         g, dg = [], []
         if self.max_range is not None:           # r - max_range <= 0
             g.append(r - self.max_range)
