@@ -397,6 +397,9 @@ def _run_bench(args) -> int:
                          f"{r['batched_steps_per_s'] / r['numpy_batched_steps_per_s']:12.1f}x"))
         rows.append(("per-pair loop", f"{r['loop_steps_per_s']:12,.0f} steps/s"))
         rows.append(("engine / loop", f"{r['speedup']:12.1f}x"))
+        if r.get("ekf_batched_steps_per_s"):
+            rows.append((f"EKF path (landmarks, {r['ekf_rows']} rows, NumPy)",
+                         f"{r['ekf_batched_steps_per_s']:12,.0f} steps/s"))
         for label, value in rows:
             print(f"  {label:<34}{value}")
     if args.json is not None:

@@ -16,7 +16,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Ellipse  # noqa: E402
 from matplotlib.patches import Polygon as MplPolygon  # noqa: E402
 
-__all__ = ["draw_environment", "draw_graph", "draw_belief_tree", "draw_plan",
+__all__ = ["draw_environment", "draw_sensor", "draw_graph", "draw_belief_tree", "draw_plan",
            "draw_simulation", "plot_result", "plot_simulation", "plot_cost_over_time",
            "ellipse", "MAX_EDGES", "MAX_ELLIPSES"]
 
@@ -78,6 +78,24 @@ def draw_environment(ax, env) -> None:
     ax.set_xlim(x0 - 0.02 * (x1 - x0), x1 + 0.02 * (x1 - x0))
     ax.set_ylim(y0 - 0.02 * (y1 - y0), y1 + 0.02 * (y1 - y0))
     ax.set_aspect("equal")
+
+
+def draw_sensor(ax, sensor) -> None:
+    """A landmark sensor's landmarks, each with its range circle (max_range) when it has
+    one; nothing for the other sensors."""
+    marks = getattr(sensor, "landmarks", None)
+    if marks is None:
+        return
+    from matplotlib.patches import Circle
+
+    marks = np.asarray(marks, dtype=float)
+    rng = getattr(sensor, "max_range", None)
+    label = "landmark" + (f" (range {rng:g})" if rng is not None else "")
+    ax.plot(marks[:, 0], marks[:, 1], "^", color="#7b3294", ms=8, label=label, zorder=5)
+    if rng is not None:
+        for x, y in marks:
+            ax.add_patch(Circle((x, y), rng, facecolor="#c2a5cf", edgecolor="#7b3294",
+                                alpha=0.25, lw=0.8, zorder=0))
 
 
 def draw_graph(ax, graph, pos=(0, 1), max_edges: int | None = None) -> tuple[int, int]:
@@ -174,6 +192,7 @@ def plot_result(result, problem, filename=None, sim=None, title=None, show_tree=
     pl = result.planner_obj
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     draw_environment(ax, problem.environment)
+    draw_sensor(ax, getattr(problem, "sensor", None))
     pos = problem.model.position
     shown = []
     handles = []
@@ -249,6 +268,7 @@ def plot_simulation(path, problem, sim, filename=None):
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5.5),
                                   gridspec_kw={"width_ratios": [1.1, 1]})
     draw_environment(ax, problem.environment)
+    draw_sensor(ax, getattr(problem, "sensor", None))
     draw_simulation(ax, sim, pos, max_runs=200)
     draw_plan(ax, path, pos)
     _endpoints(ax, problem)

@@ -113,9 +113,41 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     batched = pairs * steps / best_b
     loop = loop_pairs * steps / best_l
     numpy_batched = pairs * steps / best_np if res_np is not None else None
+    ekf = _bench_ekf(m, P0, Pt0, edges, repeats)
     return {"pairs": pairs, "steps_per_pair": steps, "compiled": bool(compiled),
             "batched_steps_per_s": batched, "numpy_batched_steps_per_s": numpy_batched,
-            "loop_steps_per_s": loop, "speedup": batched / loop}
+            "loop_steps_per_s": loop, "speedup": batched / loop, **ekf}
+
+
+def _bench_ekf(model, P0, Pt0, edges, repeats: int) -> dict:
+    """The EKF path (a nonlinear sensor, C_k and R_k per step) on the same pairs: range and
+    bearing to 4 landmarks within 4 m (8 rows, availability with margin_sigma = 1), C_k, R_k
+    and the availability evaluated along each nominal beforehand, as the graph does."""
+    from bbt.engine.propagation import EdgeData, Propagator, propagate_batch, propagate_reference
+    from bbt.engine.sensing import track
+    from bbt.plugins.sensors import Landmarks
+
+    sensor = Landmarks(model, landmarks=[[2.5, 2.5], [7.5, 2.5], [2.5, 7.5], [7.5, 7.5]],
+                       max_range=4.0, noise_std={"range": "0.05 + 0.02*r",
+                                                 "bearing": "0.02"})
+    prop = Propagator(model, np.eye(2), _NoChance(), margin_sigma=1.0, sensor=sensor)
+    out = []
+    for e in edges:
+        X = np.column_stack([e.pos, np.zeros((e.T + 1, 2))])
+        tr = track(sensor, X)
+        out.append(EdgeData(T=e.T, pos=e.pos, clearance=e.clearance,
+                            noise_var=tr.var.min(axis=1), cost=e.cost, K=e.K, H=tr.H,
+                            Rvar=tr.var, avail_g=tr.g, avail_dg=tr.dg))
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = propagate_batch(prop, P0, Pt0, out)
+        best = min(best, time.perf_counter() - t)
+    ref = propagate_reference(prop, P0[0], Pt0[0], out[0])
+    if not np.allclose(ref.P[-1], res.P[0], rtol=1e-9, atol=1e-12):
+        raise RuntimeError("batched and reference EKF propagation disagree")
+    steps = sum(e.T for e in out)
+    return {"ekf_batched_steps_per_s": steps / best, "ekf_rows": int(sensor.ny)}
 
 
 # ------------------------------------------------------------------------------------------
