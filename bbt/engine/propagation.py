@@ -23,6 +23,14 @@ the outside noise otherwise; ``P_k = (A+BK) P^_{k-1} (A+BK)' + P~_{k^-}`` does n
 the measurement at step ``k``, so the choice is made before the update.  ``c = 0`` is the
 paper's model.
 
+With a sensor (:mod:`bbt.engine.sensing`: landmarks, symbolic measurements) the recursion
+is the extended Kalman filter's linearised on the nominal: ``C_k = dh/dx(x_bar_k)`` and
+``D_k = diag(noise_std(x_bar_k))`` per step (``EdgeData.H``, ``EdgeData.Rvar``), the rows
+not available at step ``k`` (out of range, with the same margin rule on ``P_k``) removed
+exactly.  Batches of such edges run the NumPy loop below with stacked ``C_k``; a sensor
+with a constant ``C`` and one noise level (``full_state``) keeps the constant-``C`` paths
+and their compiled kernels.
+
 Edge cost of a belief: ``E[sum_k u_k' R u_k]`` under the policy.  Since ``E[x_hat_k] = 0``,
 
 .. math::  E[u_k^T R u_k] = \bar u_k^T R \bar u_k + \mathrm{tr}(K_k^T R K_k \hat P_k),

@@ -30,8 +30,9 @@ ever passed to ``eval``/``exec``.
 On construction the model compiles, once, the CasADi functions ``f(x, u, dt)`` and its
 Jacobians ``A = df/dx``, ``B = df/du`` (``dt`` is kept symbolic so that shorter steps can
 be evaluated; parameters are substituted as constants), checks that the measurement is
-linear (``C = dh/dx`` constant; nonlinear measurements are not supported yet, because the
-belief propagation and the simulator use one constant ``C``), and freezes itself.
+linear (``C = dh/dx`` constant: the model's own ``C``; a nonlinear measurement is a sensor,
+``[sensing] type = "symbolic"`` or ``"landmarks"``, see :mod:`bbt.plugins.sensors`), and
+freezes itself.
 
 ``is_linear`` is True only when ``f`` is *linear*: constant Jacobians (``f`` affine, checked
 symbolically with ``casadi.depends_on``) **and** ``f(0, 0) = 0``.  The rest of the library
@@ -411,8 +412,9 @@ class SymbolicModel:
         if ca.depends_on(Cs, x):
             rows = [i for i in range(Cs.shape[0]) if ca.depends_on(Cs[i, :], x)]
             raise ModelError(f"measurement[{rows[0]}]",
-                             "the measurement must be linear in the state (constant C = dh/dx); "
-                             "nonlinear measurements are not supported yet")
+                             "the model's measurement must be linear in the state (constant "
+                             "C = dh/dx); declare a nonlinear one as a sensor: [sensing] "
+                             'type = "symbolic", measurement = [...]')
         C = np.array(ca.evalf(Cs), dtype=float).reshape(Cs.shape)
 
         # position, angles
