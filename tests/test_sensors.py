@@ -371,3 +371,16 @@ def test_missing_landmarks_and_symbolic_errors():
     assert "sensing.noise_std: expected 2 entries" in _error(data)
     data["sensing"] = {"type": "gps_regions", "landmarks": [[1, 1]]}
     assert 'sensing.landmarks: only for type = "landmarks"' in _error(data)
+
+
+def test_sensors_pickle_as_their_declaration():
+    import pickle
+
+    model = unicycle()
+    rng = np.random.default_rng(6)
+    X = states(rng, 10)
+    for s in (landmarks(model, fov=2.0), symbolic_twin(model)):
+        c = pickle.loads(pickle.dumps(s))
+        np.testing.assert_array_equal(c.measure(X), s.measure(X))
+        np.testing.assert_array_equal(c.noise_std(X), s.noise_std(X))
+        np.testing.assert_array_equal(c.availability(X)[0], s.availability(X)[0])

@@ -46,6 +46,18 @@ def _map(fn: ca.Function, X: np.ndarray, ny: int, n: int | None = None) -> np.nd
     return out.reshape(ny, M, n).transpose(1, 0, 2)
 
 
+def _rebuild(cls, model, kwargs):
+    return cls(model, **kwargs)
+
+
+class _FromSpec:
+    """Pickled as its declaration (the compiled functions are rebuilt on unpickling)."""
+
+    def __reduce__(self):
+        model, kwargs = self._spec
+        return (_rebuild, (type(self), model, kwargs))
+
+
 class GPSRegions:
     """Today's sensing: the model's C with the noise of the information regions (default)."""
 
@@ -142,7 +154,7 @@ def _range_function(text, field: str):
     return _numpy_function(text, "r", field)
 
 
-class Landmarks:
+class Landmarks(_FromSpec):
     """Range and/or bearing to landmarks within a maximum range / field of view."""
 
     name = "landmarks"
@@ -165,6 +177,8 @@ class Landmarks:
 
     def __init__(self, model, landmarks=None, measure=("range", "bearing"), max_range=None,
                  fov=None, heading=None, noise_std=None) -> None:
+        self._spec = (model, dict(landmarks=landmarks, measure=measure, max_range=max_range,
+                                  fov=fov, heading=heading, noise_std=noise_std))
         L = np.asarray(landmarks, dtype=float) if landmarks is not None else np.zeros((0, 2))
         if L.ndim != 2 or L.shape[1] != 2 or L.shape[0] < 1:
             raise ModelError("landmarks", "expected a list of [x, y] positions, got "
@@ -305,7 +319,7 @@ def _inequality(text, symbols, field: str) -> ca.SX:
     return lhs - rhs if isinstance(node.ops[0], ast.LtE | ast.Lt) else rhs - lhs
 
 
-class SymbolicSensor:
+class SymbolicSensor(_FromSpec):
     """Measurement rows, their noise and availability as expressions of the state."""
 
     name = "symbolic"
@@ -323,6 +337,8 @@ class SymbolicSensor:
 
     def __init__(self, model, measurement=None, noise_std=None, available=None,
                  angle_rows=()) -> None:
+        self._spec = (model, dict(measurement=measurement, noise_std=noise_std,
+                                  available=available, angle_rows=angle_rows))
         names = list(getattr(model, "state_names", ()) or ())
         self.n = int(model.n)
         if len(names) != self.n:
