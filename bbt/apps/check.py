@@ -168,7 +168,11 @@ def effective_settings(problem, method, document: dict | None = None
         else:
             out.append((key, np.asarray(M), "file"))
     env = problem.environment
-    fixed("sensing.noise_std", env.default_noise_std, 1.0)
+    sensor = getattr(problem, "sensor", None)
+    if sensor is None:
+        fixed("sensing.noise_std", env.default_noise_std, 1.0)
+    else:
+        out.append(("sensing.type", sensor.name, "file"))
     fixed("sensing.margin_sigma", problem.sensing_margin, 1.0)
     return out
 
