@@ -43,22 +43,42 @@ def direct_route(problem, method):
     return worst, used
 
 
-def gap_rows(problem, path, runs, seed):
-    """Predicted vs closed-loop (noise at the nominal) estimation-error position variance."""
+def gap_rows(problem, path, runs, seed, first=1):
+    """Predicted vs closed-loop (noise at the nominal) estimation-error position variance
+    at the steps ``first + (0, 1, 2, 5, 10, 20)`` and the last."""
     from bbt.engine.simulate import simulate_plan
 
     sim = simulate_plan(path, problem, runs=runs, seed=seed, noise_at="nominal")
     out = []
-    for k in (1, 2, 5, 10, 20, len(path.states) - 1):
+    N = len(path.states) - 1
+    for k in sorted({min(first + d, N) for d in (0, 1, 2, 5, 10, 20)} | {N}):
         pred = float(np.trace(path.Pt[k][:2, :2]))
         emp = float(np.trace(sim.empirical_est_err_cov[k][:2, :2]))
         out.append((k, pred, emp, emp / pred))
     return out
 
 
+def open_map(start_std: float) -> dict:
+    """The experiment without obstacles, every landmark in range (max_range 50), a short
+    move along the landmarks, low process noise: only the start's spread differs."""
+    from bbt.apps.config import parse_toml
+
+    data = parse_toml(FILE)
+    data["environment"]["obstacles"] = []
+    data["sensing"]["max_range"] = 50.0
+    data["start"]["state"] = [2.0, 2.5, 0.0]
+    data["goal"]["state"] = [4.5, 2.5, 0.0]
+    data["sampling"] = {"low": [1.5, 1.5, -0.5], "high": [5.0, 3.5, 0.5]}
+    data["planner"]["max_samples"] = 40
+    data["noise"]["process_std"] = [0.01, 0.01, 0.005]
+    v = start_std ** 2
+    data["start"]["cov"] = data["start"]["est_cov"] = [v, v, v / 10]
+    return data
+
+
 def main(argv=None) -> int:
     from bbt.api import plan
-    from bbt.apps.config import load_problem
+    from bbt.apps.config import load_problem, problem_from_dict
     from bbt.apps.plotting import plot_result
     from bbt.engine.simulate import simulate_plan
 
@@ -91,17 +111,19 @@ def main(argv=None) -> int:
                     title=f"unicycle-landmarks: {name.upper()}, seed 0, cost {r.best_cost:.2f}")
         print(rows[-1], flush=True)
     direct = direct_route(problem, method)
-    # the linearisation gap: the experiment's start (0.2 m) and a precise one (0.01 m)
+    # the linearisation gap: the experiment's plan from its first landmark reading on, and
+    # an open map with every landmark in range from a 0.1 m and a 0.01 m start
     gaps = {}
     if "bbt" in paths:
-        gaps["start 0.2 m (the experiment)"] = gap_rows(problem, paths["bbt"], args.runs, 2)
-    import dataclasses
-
-    precise = dataclasses.replace(problem, P0=np.diag([1e-4, 1e-4, 1e-5]),
-                                  Pt0=np.diag([1e-4, 1e-4, 1e-5]))
-    rp = plan(precise, method, planner="bbt", seed=0, time_limit=args.time_limit)
-    if rp:
-        gaps["start 0.01 m"] = gap_rows(precise, rp.path, args.runs, 2)
+        p = paths["bbt"]
+        k0 = int(np.flatnonzero(p.sensor_rows.any(axis=1))[0])
+        gaps["the experiment (BBT), from the first reading"] = gap_rows(
+            problem, p, args.runs, 2, first=k0)
+    for label, std in (("open map, start 0.1 m", 0.1), ("open map, start 0.01 m", 0.01)):
+        op, om = problem_from_dict(open_map(std))
+        ro = plan(op, om, planner="bbt", seed=0, stop="first", time_limit=args.time_limit)
+        if ro:
+            gaps[label] = gap_rows(op, ro.path, args.runs, 2)
     wall = time.perf_counter() - t_all
 
     delta = problem.delta
@@ -130,23 +152,25 @@ def main(argv=None) -> int:
             f"steered by the same backend) meets a landmark on {direct[1]} steps and its "
             f"largest predicted collision probability is {direct[0]:.3f} against delta "
             f"{delta}: it violates the chance constraint, so every plan above first drives "
-            "down past the landmarks to localise.", ""]
+            "down into range of the landmarks to localise.", ""]
     if gaps:
         lines += [
             "**Linearisation gap of the EKF** (BBT's plan; closed loop with the noise at the "
             "nominal, so that only the linearisation differs from the prediction): trace of "
             "the position block of the estimation-error covariance, predicted vs "
             "empirical.", "",
-            "| start | step | predicted | closed loop | ratio |", "|---|---|---|---|---|"]
+            "| case | step | predicted | closed loop | ratio |", "|---|---|---|---|---|"]
         for label, rr in gaps.items():
             for k, pred, emp, ratio in rr:
                 lines.append(f"| {label} | {k} | {pred:.3g} | {emp:.3g} | {ratio:.2f} |")
         lines += [
-            "", "From the uncertain start the first updates linearise at estimates 0.2 m "
-            "off, and the filter is measurably worse than the prediction for the first "
-            "steps; from the precise start (and after a few steps in either case) the "
-            "prediction and the closed loop agree within the sampling error "
-            "(tests/test_sensors.py checks the precise case at every step).", ""]
+            "", "The ratio is the measured gap: where the filter's first updates linearise "
+            "at estimates far from the truth (a spread of 0.1-0.2 m against landmarks 1-3 m "
+            "away), the closed-loop estimation error is larger than the prediction for "
+            "the next steps, then the two converge; from a precise start they agree within "
+            "the sampling error at every step (tests/test_sensors.py checks that case).  "
+            "Before the first reading the recursion is pure prediction, exact for both.",
+            ""]
     for name in paths:
         lines += [f"**{name.upper()}** (landmarks with their range circles, the plan with "
                   "2-sigma ellipses, closed-loop runs)", "",

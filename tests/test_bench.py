@@ -73,9 +73,10 @@ def test_propagation(tmp_path):
     assert main(["bench", "propagation", "--pairs", "20", "--steps", "5", "--json",
                  str(out)]) == 0
     r = json.loads(out.read_text())
-    for k in ("batched_steps_per_s", "loop_steps_per_s", "speedup"):
+    for k in ("batched_steps_per_s", "loop_steps_per_s", "speedup", "ekf_batched_steps_per_s"):
         assert _positive(r[k]), k
     assert (r["pairs"], r["steps_per_pair"]) == (20, 5)
+    assert r["ekf_rows"] == 8
 
 
 # ------------------------------------------------------------------------------------------
