@@ -155,9 +155,9 @@ def main(argv=None) -> int:
             "down into range of the landmarks to localise.", ""]
     if gaps:
         lines += [
-            "**Linearisation gap of the EKF** (BBT's plan; closed loop with the noise at the "
-            "nominal, so that only the linearisation differs from the prediction): trace of "
-            "the position block of the estimation-error covariance, predicted vs "
+            "**Linearisation gap of the EKF** (closed loop with the noise at the nominal, "
+            f"{args.runs} runs, so that only the linearisation differs from the prediction): "
+            "trace of the position block of the estimation-error covariance, predicted vs "
             "empirical.", "",
             "| case | step | predicted | closed loop | ratio |", "|---|---|---|---|---|"]
         for label, rr in gaps.items():
