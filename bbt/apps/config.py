@@ -364,6 +364,17 @@ def _build_sensor(cfg: ProblemCfg, model):
         default_std = _std_or_var("sensing", sc.noise_std, sc.noise_var, 1.0)
     if st != "gps_regions" and sc.regions:
         raise ProblemError("sensing.regions", f'only for type = "gps_regions", not {st!r}')
+    declared_somewhere = {k for nm in SENSORS.names() for k in SENSORS.params(nm)}
+    for key in values:
+        if key not in own and key not in declared_somewhere:
+            common = ("type", "margin_sigma", *(() if "noise_std" in own else
+                                                 ("noise_std", "noise_var")),
+                      *(("regions",) if st == "gps_regions" else ()))
+            valid = [*common, *own]
+            near = difflib.get_close_matches(key, valid, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise ProblemError(f"sensing.{key}", f"unknown key {key!r}{hint} (keys for "
+                                                 f"type = {st!r}: {', '.join(valid)})")
     params = _plugin_params(SENSORS, st, values, "sensing", fixed=_SENSING_KEYS)
     for key, p in own.items():
         if p.required and key not in params:
