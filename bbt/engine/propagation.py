@@ -90,8 +90,8 @@ class EdgeData:
     depth: np.ndarray | None = None      # (T+1,) depth of the nominal inside its region
     out_var: float | None = None         # sensing variance outside every region
     # A nonlinear sensor (bbt.engine.sensing), linearised on the nominal: C_k (T+1, ny, n),
-    # the variance of every row (T+1, ny) and the availability condition g (T+1, ny) with
-    # its gradient (T+1, ny, n) (row measured where g <= 0).  None: the constant C.
+    # the variance of every row (T+1, ny) and q availability conditions g (T+1, ny, q) with
+    # their gradients (T+1, ny, q, n) (row measured where all g <= 0).  None: constant C.
     H: np.ndarray | None = None
     Rvar: np.ndarray | None = None
     avail_g: np.ndarray | None = None
