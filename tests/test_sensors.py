@@ -384,3 +384,15 @@ def test_sensors_pickle_as_their_declaration():
         np.testing.assert_array_equal(c.measure(X), s.measure(X))
         np.testing.assert_array_equal(c.noise_std(X), s.noise_std(X))
         np.testing.assert_array_equal(c.availability(X)[0], s.availability(X)[0])
+
+
+def test_report_map_carries_the_landmarks():
+    from bbt.apps.report import _env_from_problem
+
+    problem, _ = load_problem(EXP / "unicycle_landmarks.toml")
+    env = _env_from_problem(problem)
+    assert env["sensor"] == {"type": "landmarks",
+                             "landmarks": [[2.0, 2.0], [4.0, 1.5], [3.0, 3.0], [8.0, 1.5]],
+                             "max_range": 2.5}
+    assert _env_from_problem(load_problem(EXP / "double_integrator_env1.toml")[0])[
+        "sensor"] is None

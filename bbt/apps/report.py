@@ -78,7 +78,7 @@ def _finite(x):
 
 def _env_from_problem(problem) -> dict:
     """The ``environment`` part of a tree block, from a Problem (no planner needed)."""
-    from bbt.engine.export import _polygon
+    from bbt.engine.export import _polygon, sensor_block
 
     env = problem.environment
     return {
@@ -87,6 +87,7 @@ def _env_from_problem(problem) -> dict:
         "regions": [{"polygon": _polygon(g), "noise_std": float(s)} for g, s in env.regions],
         "default_noise_std": float(env.default_noise_std),
         "goal_region": None if problem.goal.region is None else _polygon(problem.goal.region),
+        "sensor": sensor_block(getattr(problem, "sensor", None)),
     }
 
 
@@ -440,6 +441,26 @@ function mapTraces(info) {
               legendgroup: "regions", showlegend: i === 0,
               hoverinfo: "text", text: "sensing noise std " + r.noise_std, hoveron: "fills"});
   });
+  var sen = env.sensor;
+  if (sen && sen.landmarks) {
+    if (sen.max_range) {
+      var cx = [], cy = [];
+      sen.landmarks.forEach(function (l) {
+        for (var t = 0; t <= 64; t++) {
+          cx.push(l[0] + sen.max_range * Math.cos(2 * Math.PI * t / 64));
+          cy.push(l[1] + sen.max_range * Math.sin(2 * Math.PI * t / 64));
+        }
+        cx.push(null); cy.push(null);
+      });
+      out.push({x: cx, y: cy, mode: "lines", line: {color: "rgba(123,50,148,0.5)", width: 1},
+                name: "landmark range " + sen.max_range, hoverinfo: "skip"});
+    }
+    out.push({x: sen.landmarks.map(function (l) { return l[0]; }),
+              y: sen.landmarks.map(function (l) { return l[1]; }), mode: "markers",
+              marker: {symbol: "triangle-up", size: 10, color: "#7b3294"}, name: "landmarks",
+              hoverinfo: "text", text: sen.landmarks.map(function (l, i) {
+                return "landmark " + i; })});
+  }
   var xs = [], ys = [];
   env.obstacles.forEach(function (o) { polyXY(o.exterior, xs, ys); });
   if (xs.length) out.push({x: xs, y: ys, fill: "toself", mode: "lines",

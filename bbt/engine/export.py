@@ -5,7 +5,9 @@ draws, in columns, capped in size.
 
 * ``environment``: ``bounds``, ``obstacles`` (each ``{"exterior": [[x, y], ...], "holes":
   [...]}``), ``regions`` (``polygon`` coordinates and ``noise_std``), ``default_noise_std``,
-  ``goal_region`` (polygon coordinates or None); ``start``, ``goal`` (positions), ``delta``;
+  ``goal_region`` (polygon coordinates or None), ``sensor`` (None for ``gps_regions``, else
+  ``type``, ``landmarks`` positions or None, ``max_range`` or None); ``start``, ``goal``
+  (positions), ``delta``;
 * ``vertices``: ``xy`` (positions, every vertex) and ``step`` (index of the progress mark at
   which the vertex exists first, see ``marks``);
 * ``edges``: ``id``, ``source``, ``target``, ``step`` and ``points`` (at most
@@ -68,7 +70,20 @@ def _environment(pl) -> dict:
         "regions": [{"polygon": _polygon(g), "noise_std": float(s)} for g, s in env.regions],
         "default_noise_std": float(env.default_noise_std),
         "goal_region": None if goal.region is None else _polygon(goal.region),
+        "sensor": sensor_block(getattr(pl.problem, "sensor", None)),
     }
+
+
+def sensor_block(sensor) -> dict | None:
+    """What the report draws of a sensor: its type, and a landmark sensor's landmark
+    positions with their maximum range (null when unlimited); None for gps_regions."""
+    if sensor is None:
+        return None
+    marks = getattr(sensor, "landmarks", None)
+    rng = getattr(sensor, "max_range", None)
+    return {"type": str(getattr(sensor, "name", type(sensor).__name__)),
+            "landmarks": None if marks is None else _r(np.asarray(marks, dtype=float)),
+            "max_range": None if rng is None else float(rng)}
 
 
 def _stride_pick(candidates: np.ndarray, k: int) -> np.ndarray:
