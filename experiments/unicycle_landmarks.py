@@ -86,6 +86,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=2000)
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "sensors")
+    ap.add_argument("--more-seeds", type=lambda t: [int(v) for v in t.split(",") if v],
+                    default=[1, 2, 3, 4], help="BBT seeds validated besides seed 0")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     problem, method = load_problem(FILE)
@@ -110,6 +112,30 @@ def main(argv=None) -> int:
         plot_result(r, problem, filename=args.out / f"unicycle_landmarks_{name}.png", sim=sim,
                     title=f"unicycle-landmarks: {name.upper()}, seed 0, cost {r.best_cost:.2f}")
         print(rows[-1], flush=True)
+    # BBT on further seeds (first solution, the same validation)
+    seed_rows = []
+    for seed in args.more_seeds:
+        r = plan(problem, method, planner="bbt", seed=seed, time_limit=args.time_limit)
+        if not r:
+            seed_rows.append(f"| {seed} | no solution ({r.stop_reason}) | | | | |")
+            continue
+        v = simulate_plan(r.path, problem, runs=args.runs, seed=1).validation()
+        seed_rows.append(
+            f"| {seed} | {r.first_solution_time_s:.1f} | {r.best_cost:.2f} | "
+            f"{r.path.max_collision_probability:.4f} | {v['collision_rate_max_step']:.4f} "
+            f"[{v['ci'][0]:.4f}, {v['ci'][1]:.4f}] | {v['chance_verdict']} |")
+        print(seed_rows[-1], flush=True)
+    # the margin rule at c = 1 (the regions' default) on seed 2, where it is not enough
+    p1, m1 = load_problem(FILE, ["sensing.margin_sigma=1"])
+    r1 = plan(p1, m1, planner="bbt", seed=2, time_limit=args.time_limit)
+    margin_rows = []
+    if r1:
+        for na in ("true", "nominal"):
+            v = simulate_plan(r1.path, p1, runs=args.runs, seed=1, noise_at=na).validation()
+            margin_rows.append(
+                f"| {na} | {r1.path.max_collision_probability:.4f} | "
+                f"{v['collision_rate_max_step']:.4f} [{v['ci'][0]:.4f}, {v['ci'][1]:.4f}] | "
+                f"{v['chance_verdict']} |")
     direct = direct_route(problem, method)
     # the linearisation gap: the experiment's plan from its first landmark reading on, and
     # an open map with every landmark in range from a 0.1 m and a 0.01 m start
@@ -136,7 +162,8 @@ def main(argv=None) -> int:
         "Problem: `experiments/unicycle_landmarks.toml`: a unicycle (x, y, heading; speed "
         "and turn rate; CasADi steering) starting with 0.2 m position uncertainty, a wall "
         "with a 0.8 m gap, range and bearing to 4 landmarks each measured only within 2.5 m "
-        "(range noise 0.02 + 0.02 r, bearing 0.02 rad), `margin_sigma = 1`, "
+        "(range noise 0.02 + 0.02 r, bearing 0.02 rad), "
+        f"`margin_sigma = {problem.sensing_margin:g}`, "
         f"delta = {delta}.  Each planner stops at its first solution (seed 0); the plan is "
         f"run {args.runs} times in closed loop with a real EKF (measurements from h(x_true) "
         "with R(x_true), only from the landmarks in range of the true position; the filter "
@@ -146,6 +173,29 @@ def main(argv=None) -> int:
         "landmark in range |",
         "|---|---|---|---|---|---|---|---|", *rows, "",
     ]
+    if seed_rows:
+        lines += [
+            "BBT on further seeds (first solution, the same closed-loop validation):", "",
+            "| seed | first solution [s] | cost | predicted max P(collision) | closed-loop "
+            "per-step rate max [95% CI] | verdict |", "|---|---|---|---|---|---|",
+            *seed_rows, ""]
+    if margin_rows:
+        lines += [
+            "**Why `margin_sigma = 2` here.**  With `margin_sigma = 1` BBT's seed-2 plan "
+            f"(cost {r1.best_cost:.2f}) skirts the landmarks' range, and the prediction "
+            "trusts readings that the runs on the far side of the boundary do not get.  "
+            f"Closed loop ({args.runs} runs) with the real sensor (`true`: readings only "
+            "where the true position is in range, noise at the true range) against the "
+            "prediction's own assumption (`nominal`: the rows and noise the prediction "
+            "used):", "",
+            "| sensing in the closed loop | predicted max P(collision) | per-step rate max "
+            "[95% CI] | verdict |", "|---|---|---|---|", *margin_rows, "",
+            "With the real sensor the worst step's rate exceeds the prediction (and "
+            "delta); with the prediction's own sensing it does not, so the gap is at the "
+            "range boundary (readings missing, noise growing with the range), not in the "
+            "EKF's linearisation.  With two standard deviations of the range "
+            "(`margin_sigma = 2`, the file's setting) every plan above stays below delta "
+            "in closed loop.", ""]
     if direct is not None:
         lines += [
             f"**The detour is forced.**  The direct route (start, the gap's centre, the goal, "
