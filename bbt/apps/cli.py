@@ -155,8 +155,9 @@ def _parser() -> argparse.ArgumentParser:
     pb.add_argument("--json", type=Path, default=None, metavar="FILE")
 
     pg = sub.add_parser("plugins", help="list the registered planners, steering backends, "
-                        "models and chance evaluators with their parameters")
-    pg.add_argument("kind", nargs="?", choices=["planner", "steering", "model", "chance"],
+                        "models, chance evaluators and sensors with their parameters")
+    pg.add_argument("kind", nargs="?", choices=["planner", "steering", "model", "chance",
+                                                "sensor"],
                     default=None, help="only this kind (default: all)")
     pg.add_argument("--markdown", action="store_true", help="a Markdown table (the docs)")
 
@@ -396,6 +397,9 @@ def _run_bench(args) -> int:
                          f"{r['batched_steps_per_s'] / r['numpy_batched_steps_per_s']:12.1f}x"))
         rows.append(("per-pair loop", f"{r['loop_steps_per_s']:12,.0f} steps/s"))
         rows.append(("engine / loop", f"{r['speedup']:12.1f}x"))
+        if r.get("ekf_batched_steps_per_s"):
+            rows.append((f"EKF path (landmarks, {r['ekf_rows']} rows, NumPy)",
+                         f"{r['ekf_batched_steps_per_s']:12,.0f} steps/s"))
         for label, value in rows:
             print(f"  {label:<34}{value}")
     if args.json is not None:
