@@ -56,14 +56,14 @@ def tv_lqr(
     The recursion runs compiled (:func:`bbt.engine.kernels.tv_lqr_gains`) unless the NumPy
     kernels are selected; both give the same gains to rounding.
     """
-    from bbt.engine import kernels
+    from bbt.engine.kernels import tv_lqr_gains
 
     A_seq = np.asarray(A_seq, dtype=float)
     B_seq = np.asarray(B_seq, dtype=float)
     T, n, _ = A_seq.shape
     m = B_seq.shape[2]
     S = np.array(Q if Qf is None else Qf, dtype=float)
-    K_seq = kernels.tv_lqr_gains(A_seq, B_seq, Q, R, S)    # compiled, when available
+    K_seq = tv_lqr_gains(A_seq, B_seq, Q, R, S)    # compiled, when available
     if K_seq is not None:
         return K_seq
     K_seq = np.empty((T, m, n))

@@ -63,5 +63,7 @@ def test_bbt_never_imports_steering_and_steering_only_base_geometry_and_models()
         if _layer(module) != "steering" and _layer(target) == "steering":
             assert module.startswith("bbt.apps.harness"), f"{module}:{line} -> {target}"
         if _layer(module) == "steering" and target.startswith("bbt"):
-            assert target.startswith(("bbt.base", "bbt.engine.geometry",
+            # (the compiled kernels, with their NumPy switch, serve the steering's Riccati
+            # recursion too)
+            assert target.startswith(("bbt.base", "bbt.engine.geometry", "bbt.engine.kernels",
                                       "bbt.plugins.models")), f"{module}:{line} -> {target}"
