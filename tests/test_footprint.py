@@ -94,5 +94,5 @@ def test_robot_errors_name_the_field():
         load_problem(ENV1, ["robot.radius=6.0"])
     with pytest.raises(ConfigError, match="start.state: position .* the robot .* overlaps"):
         load_problem(ENV1, ["robot.radius=2.0"])     # the start is 1.77 from the wall
-    with pytest.raises(ConfigError, match="robot.footprint: unknown key"):
+    with pytest.raises(ConfigError, match="robot.heading: the model has no angle"):
         load_problem(ENV1, ["robot.footprint=[[0, 0], [1, 0], [0, 1]]"])

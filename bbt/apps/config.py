@@ -183,9 +183,13 @@ class PlannerCfg(_Strict):
 
 class RobotCfg(_Strict):
     """``[robot]``: the robot's size (a disc of ``radius``; the planner works in the
-    configuration space of its centre, see :meth:`Environment.for_robot_radius`)."""
+    configuration space of its centre, see :meth:`Environment.for_robot_radius`), or a
+    polygon ``footprint`` in the body frame rotated by the ``heading`` state (default: the
+    model's first angle; see :mod:`bbt.engine.footprint`)."""
 
     radius: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    footprint: Matrix | None = None
+    heading: str | None = None
 
 
 class ProblemCfg(_Strict):
@@ -351,6 +355,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
             env = env.for_robot_radius(cfg.robot.radius)
         except ValueError as exc:
             raise ProblemError("robot.radius", str(exc)) from None
+    env = _robot_footprint(cfg.robot, model, env)
     P0 = _matrix("start.cov", cfg.start.cov, n)
     Pt0 = _matrix("start.est_cov", cfg.start.est_cov, n) if cfg.start.est_cov is not None else P0
     method = _method(cfg, n, m)
@@ -378,6 +383,45 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     except SteeringError as exc:
         raise ProblemError("steering", str(exc)) from None
     return problem, method
+
+
+def _robot_footprint(robot: RobotCfg, model, env):
+    """``[robot] footprint`` and ``heading``: the map of a polygonal robot
+    (:class:`bbt.engine.footprint.FootprintEnvironment`), or ``env`` unchanged."""
+    if robot.footprint is None:
+        if robot.heading is not None:
+            raise ProblemError("robot.heading", "only with robot.footprint (a disc has no "
+                                                "heading)")
+        return env
+    from bbt.engine.footprint import Footprint, FootprintEnvironment
+
+    if robot.radius > 0:
+        raise ProblemError("robot", "give one of radius (a disc) and footprint (a polygon), "
+                                    "not both")
+    if len(model.position) != 2:
+        raise ProblemError("robot.footprint", "a polygon footprint needs a 2-D workspace "
+                                              f"(the model's position has "
+                                              f"{len(model.position)} coordinates)")
+    names = list(getattr(model, "state_names", ()) or ())
+    if robot.heading is not None:
+        if robot.heading not in names:
+            raise ProblemError("robot.heading", f"unknown state {robot.heading!r} (the "
+                                                f"model's states: {', '.join(names)})")
+        heading = names.index(robot.heading)
+        if heading in model.position:
+            raise ProblemError("robot.heading", f"{robot.heading!r} is a position "
+                                                "coordinate, not a heading")
+    elif model.angle_indices:
+        heading = int(model.angle_indices[0])
+    else:
+        raise ProblemError("robot.heading", "the model has no angle to rotate the footprint "
+                                            "by: name its heading state (robot.heading = "
+                                            '"th"), or use robot.radius')
+    try:
+        fp = Footprint(robot.footprint, heading)
+        return FootprintEnvironment.from_workspace(env, fp)
+    except ValueError as exc:
+        raise ProblemError("robot.footprint", str(exc)) from None
 
 
 def _field_names(loc) -> list[str]:

@@ -132,15 +132,26 @@ class Problem:
             raise ProblemError("sampling", "empty box: high equals low in every dimension")
         env = self.environment
         pos = list(self.model.position)
+        footprint = getattr(env, "footprint", None)
+        if footprint is not None and not (0 <= footprint.heading < n):
+            raise ProblemError("robot.heading", f"state index {footprint.heading} is out of "
+                               f"range for a model with {n} states")
         for nm, x in (("start.state", x0), ("goal.state", g)):
             p = x[pos]
-            (xmin, xmax), (ymin, ymax) = env.bounds
+            (xmin, xmax), (ymin, ymax) = (env.bounds if footprint is None
+                                          else env.workspace.bounds)
             if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
                 if env.robot_radius > 0:
                     raise ProblemError(nm, f"position {p.tolist()}: the robot (radius "
                                        f"{env.robot_radius:g}) does not fit inside the bounds "
                                        "there")
                 raise ProblemError(nm, f"position {p.tolist()} is outside the environment bounds")
+            if footprint is not None:
+                pose = x[[*pos, footprint.heading]]
+                if env.in_collision(pose[None, :])[0]:
+                    raise ProblemError(nm, f"pose {pose.tolist()}: the robot's footprint "
+                                       "overlaps an obstacle or leaves the bounds there")
+                continue
             if env.in_collision(p[None, :])[0]:
                 r = env.robot_radius
                 where = (f"the robot (radius {r:g}) overlaps an obstacle or the bounds there"

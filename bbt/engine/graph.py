@@ -28,6 +28,7 @@ import numpy as np
 
 from bbt.base.protocols import Capability
 from bbt.engine import instrument as _instr
+from bbt.engine.footprint import collision_coords
 from bbt.engine.nearest import NearestNeighbors
 from bbt.engine.propagation import EdgeData
 
@@ -90,6 +91,9 @@ class Graph:
         self.model = model
         self.sampler = sampler
         self.pos = list(model.position)
+        # what ObstacleFree and the chance constraint see: the position, and the heading
+        # of a robot with a footprint (bbt.engine.footprint)
+        self.marg = collision_coords(model, environment)
         self.gamma = float(gamma)
         self.max_radius = float(max_radius)
         self.max_neighbors = None if max_neighbors is None else int(max_neighbors)
@@ -147,7 +151,7 @@ class Graph:
             idx.append(i)
         if not edges:
             return out
-        pos = [np.ascontiguousarray(e.states[:, self.pos]) for e in edges]
+        pos = [np.ascontiguousarray(e.states[:, self.marg]) for e in edges]
         free = self.env.paths_free(pos)
         blocked = int(np.count_nonzero(~free))
         if blocked:
@@ -156,6 +160,8 @@ class Graph:
         if not keep:
             return out
         P = np.concatenate([pos[k] for k in keep])
+        if P.shape[1] != len(self.pos):
+            P = np.ascontiguousarray(P[:, :len(self.pos)])
         splits = np.cumsum([pos[k].shape[0] for k in keep])[:-1]
         clear = np.split(self.env.clearance(P), splits)
         std = np.split(self.env.sensing_std(P), splits)

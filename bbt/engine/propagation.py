@@ -113,7 +113,8 @@ class PathBeliefs:
 class Propagator:
     """Batched belief propagation for one problem (model, controller R, chance constraint)."""
 
-    def __init__(self, model, R: np.ndarray, chance, margin_sigma: float = 0.0) -> None:
+    def __init__(self, model, R: np.ndarray, chance, margin_sigma: float = 0.0,
+                 marg=None) -> None:
         if not (margin_sigma >= 0 and np.isfinite(margin_sigma)):
             raise ValueError(f"margin_sigma must be a finite number >= 0, got {margin_sigma}")
         self.margin_sigma = float(margin_sigma)
@@ -122,6 +123,12 @@ class Propagator:
         self.dtR = model.dt * self.R        # the feedback-cost weight, see module docstring
         self.chance = chance
         self.pos = list(model.position)
+        #: the state indices of the chance constraint's marginal: the position, then (for a
+        #: robot with a footprint) the heading; the sensing-margin rule uses ``pos`` only
+        self.marg = list(model.position) if marg is None else [int(i) for i in marg]
+        if self.marg[:len(self.pos)] != self.pos:
+            raise ValueError(f"marg must start with the position indices {self.pos}, "
+                             f"got {self.marg}")
         self.GG = model.G @ model.G.T
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
@@ -192,7 +199,8 @@ def propagate_batch(
 
     # Stacked per-step data, padded to Tmax.
     noise_var = np.zeros((N, Tmax + 1))
-    pos = np.zeros((N, Tmax + 1, 2))
+    nm = len(prop.marg)
+    pos = np.zeros((N, Tmax + 1, nm))
     clear = np.full((N, Tmax + 1), np.inf)
     margin = prop.margin_sigma > 0 and all(e.depth is not None for e in sorted_edges)
     if margin:
@@ -249,23 +257,25 @@ def propagate_batch(
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
     compiled = None
-    if not tv and c_is_identity and len(prop.pos) == 2:
+    plain = len(prop.pos) == 2 and prop.marg == prop.pos    # the kernels' position block
+    if not tv and c_is_identity and plain:
         compiled = _kernels.propagate_time_invariant(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
             A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
-    elif tv and c_is_identity and len(prop.pos) == 2:
+    elif tv and c_is_identity and plain:
         compiled = _kernels.propagate_time_varying(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK)
     ix = np.ix_(prop.pos, prop.pos)
+    ixm = np.ix_(prop.marg, prop.marg)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
         steps = int(Ts_sorted.sum())
         Tmax_loop = 0
     else:
-        pcov = np.zeros((N, Tmax + 1, 2, 2))
+        pcov = np.zeros((N, Tmax + 1, nm, nm))
         fb_cost = np.zeros(N)
         steps = 0
         Tmax_loop = Tmax
@@ -306,7 +316,7 @@ def propagate_batch(
             Pt_new = _sym(Pm - LCPm)
         Pt[:a] = Pt_new
         Ph[:a] = _sym(AclPhAcl + LCPm)
-        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
+        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ixm)]
     if compiled is None:
         P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
@@ -372,7 +382,7 @@ def propagate_reference(
         Pt[k + 1] = (np.eye(n) - Lk @ C) @ Pm
         Ph[k + 1] = Acl @ Ph[k] @ Acl.T + Lk @ C @ Pm
         P[k + 1] = Ph[k + 1] + Pt[k + 1]
-    ix = np.ix_(prop.pos, prop.pos)
+    ix = np.ix_(prop.marg, prop.marg)
     probs = np.zeros(T + 1)
     if T > 0:
         probs[1:] = prop.chance.probabilities(

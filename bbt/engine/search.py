@@ -28,6 +28,7 @@ from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 from bbt.engine.belief import DOMINATED, BeliefNode, BeliefTree
 from bbt.engine.diagnosis import RejectionLog
+from bbt.engine.footprint import collision_coords
 from bbt.engine.goal import goal_constraint
 from bbt.engine.graph import Graph, Sampler
 from bbt.engine.propagation import REASONS, Propagator
@@ -154,20 +155,22 @@ class BeliefPlanner:
                                  f"(one per state), got {len(s.metric_weights)}")
         self.chance = method.make_chance(problem, **self._derived_chance)
         self.goal_constraint = goal_constraint(problem, self.method)
+        marg = collision_coords(self.model, self.env)
         self.sampler = Sampler(problem.sample_low, problem.sample_high, self.env,
-                               self.model.position, seed=self.seed)
+                               marg, seed=self.seed)
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)
         self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel)
         self.prop = Propagator(self.model, self.R, self.chance,
-                               margin_sigma=problem.sensing_margin)
+                               margin_sigma=problem.sensing_margin, marg=marg)
         self.stats = RunStats()
         self.v_start = self.graph.add_vertex(problem.x0)
         self.v_goal = self.graph.add_vertex(problem.goal.state)
         self.root = self.tree.add_root(self.v_start, problem.P0, problem.Pt0)
         pos = list(self.model.position)
-        p0 = self.chance.probabilities(problem.x0[pos][None], problem.P0[np.ix_(pos, pos)][None],
+        p0 = self.chance.probabilities(problem.x0[marg][None],
+                                       problem.P0[np.ix_(marg, marg)][None],
                                        self.env.clearance(problem.x0[pos][None]))[0]
         self.start_prob = float(p0)
         self.best: Solution | None = None

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import beta, chi2
 
+from bbt.engine.footprint import collision_coords
 from bbt.engine.geometry import wrap_angle
 
 __all__ = ["SimulationResult", "simulate_plan", "clopper_pearson", "ALPHA"]
@@ -272,7 +273,8 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
         Pf = 0.5 * (Pf + np.swapaxes(Pf, -1, -2))
         traj[:, k + 1] = x
         est_err[:, k + 1] = e_true - xhat
-    collided = env.in_collision(np.ascontiguousarray(traj[:, :, pos]))
+    # a robot with a footprint: each run's pose (position and heading) places it
+    collided = env.in_collision(np.ascontiguousarray(traj[:, :, collision_coords(model, env)]))
     err = _wrap_errors(model, traj - xs[None])
     emp = np.einsum("rki,rkj->kij", err - err.mean(0), err - err.mean(0)) / max(runs - 1, 1)
     ee = est_err - est_err.mean(0)

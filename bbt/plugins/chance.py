@@ -51,18 +51,21 @@ def _check_delta(delta: float) -> float:
 
 
 def _check_inputs(
-    means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None
+    means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None, dim: int = 2
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Validated ``(S, dim)`` means, ``(S, dim, dim)`` covariances and ``(S,)`` clearances
+    (``dim = 3``: position and heading, for a robot with a footprint)."""
     mu = np.asarray(means, dtype=float)
     if mu.ndim == 1:
         mu = mu.reshape(1, -1)
-    if mu.ndim != 2 or mu.shape[1] != 2:
-        raise ValueError(f"means must have shape (S, 2), got {np.shape(means)}")
+    if mu.ndim != 2 or mu.shape[1] != dim:
+        raise ValueError(f"means must have shape (S, {dim}), got {np.shape(means)}")
     sig = np.asarray(covs, dtype=float)
     if sig.ndim == 2:
-        sig = sig.reshape(1, 2, 2) if sig.shape == (2, 2) else sig
-    if sig.shape != (mu.shape[0], 2, 2):
-        raise ValueError(f"covs must have shape ({mu.shape[0]}, 2, 2), got {np.shape(covs)}")
+        sig = sig.reshape(1, dim, dim) if sig.shape == (dim, dim) else sig
+    if sig.shape != (mu.shape[0], dim, dim):
+        raise ValueError(f"covs must have shape ({mu.shape[0]}, {dim}, {dim}), "
+                         f"got {np.shape(covs)}")
     if not (np.isfinite(mu).all() and np.isfinite(sig).all()):
         raise ValueError("means and covs must be finite")
     clr = None
@@ -168,7 +171,11 @@ class MonteCarloChance:
             raise ParameterError(f"samples must be an integer >= 1, got {samples!r}")
         self.samples = int(samples)
         self.seed = seed
-        z = np.random.default_rng(seed).standard_normal((self.samples, 2))
+        #: a robot with a footprint (bbt.engine.footprint): the marginal is (x, y, heading)
+        #: and every draw places the footprint
+        self.footprint = getattr(environment, "footprint", None)
+        self.dim = 2 if self.footprint is None else 3
+        z = np.random.default_rng(seed).standard_normal((self.samples, self.dim))
         z.setflags(write=False)
         self.z = z
         norms = np.sqrt(np.einsum("ij,ij->i", z, z))
@@ -179,6 +186,7 @@ class MonteCarloChance:
         # The sample sorted by norm: the samples that can collide at a step are a tail of it.
         self._z0 = np.ascontiguousarray(z[order, 0])
         self._z1 = np.ascontiguousarray(z[order, 1])
+        self._zsorted = np.ascontiguousarray(z[order])
 
     def __repr__(self) -> str:
         return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
@@ -242,11 +250,13 @@ class MonteCarloChance:
         (S,) float ndarray
             Multiples of ``1 / samples``.
         """
-        mu, sig, clr = _check_inputs(means, covs, clearance)
+        mu, sig, clr = _check_inputs(means, covs, clearance, self.dim)
         S = mu.shape[0]
         prob = np.zeros(S)
         if S == 0:
             return prob
+        if self.footprint is not None:
+            return self._footprint_probabilities(mu, sig, clr, decide, prob)
         l11, l21, l22 = chol2(sig)
         N = self.samples
         if clr is None:
@@ -294,6 +304,63 @@ class MonteCarloChance:
         prob[todo] = np.minimum(np.bincount(step[hits], minlength=todo.size), limit) / N
         return prob
 
+    def _footprint_probabilities(self, mu, sig, clr, decide, prob) -> np.ndarray:
+        """The estimate for a robot with a footprint: draw ``mu + L z`` over (x, y, heading)
+        with ``L L' = Sigma`` (symmetric square-root factor from the eigendecomposition, so
+        singular marginals are fine) and place the footprint at every draw.  The exact skip
+        holds as in the point case: the position part ``L[:2] z`` of a draw is at most
+        ``||z|| sqrt(lambda_max(Sigma_pos))`` from the mean, and a footprint whose reference
+        point is farther than its clearance (already reduced by the circumscribed radius,
+        :meth:`FootprintEnvironment.clearance`) from the collision set meets nothing."""
+        S, N = mu.shape[0], self.samples
+        sym = 0.5 * (sig + np.swapaxes(sig, 1, 2))
+        w, V = np.linalg.eigh(sym)
+        L = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]           # L L' = Sigma
+        lam = np.linalg.eigvalsh(sym[:, :2, :2])[:, -1]
+        reach = self.radius * np.sqrt(np.maximum(lam, 0.0)) * (1.0 + 1e-9)
+        tol = 4.0 * self.environment.tolerance
+        if clr is None:
+            todo = np.arange(S)
+            start = np.zeros(S, dtype=np.intp)
+        else:
+            todo = np.flatnonzero(~(clr > reach + tol))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d = (clr[todo] - tol) / (np.sqrt(np.maximum(lam[todo], 0.0)) * (1.0 + 1e-9))
+            d = np.where(np.isnan(d), 0.0, d)
+            start = np.searchsorted(self._norms, d, side="left")
+            if todo.size and decide:
+                sure = N - start < self.delta * N
+                prob[todo[sure]] = (N - start[sure]) / N
+                todo, start = todo[~sure], start[~sure]
+        if todo.size == 0:
+            return prob
+        limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
+        z = self._zsorted
+        counts = N - start
+        hits = np.zeros(todo.size, dtype=np.int64)
+        # evaluate in blocks of steps so that memory stays bounded
+        budget = 1 << 16
+        s0 = 0
+        while s0 < todo.size:
+            s1, tot = s0, 0
+            while s1 < todo.size and (s1 == s0 or tot + counts[s1] <= budget):
+                tot += int(counts[s1])
+                s1 += 1
+            c = counts[s0:s1]
+            total = int(c.sum())
+            if total:
+                step = np.repeat(np.arange(s1 - s0), c)
+                offsets = np.cumsum(c) - c
+                zi = np.arange(total) - np.repeat(offsets - start[s0:s1], c)
+                t = todo[s0:s1][step]
+                poses = mu[t] + np.einsum("kij,kj->ki", L[t], z[zi])
+                hit = self.environment.in_collision(poses)
+                hits[s0:s1] = np.bincount(step[hit], minlength=s1 - s0)
+                self.points_tested += total
+            s0 = s1
+        prob[todo] = np.minimum(hits, limit) / N
+        return prob
+
     def satisfied(
         self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
     ) -> np.ndarray:
@@ -327,6 +394,13 @@ class GaussianBoundChance:
     -----
     ``clearance`` is accepted for interface compatibility and ignored: the bound is cheap
     and, unlike the Monte Carlo estimate, never exactly zero.
+
+    For a robot with a polygonal footprint (:class:`bbt.engine.footprint.
+    FootprintEnvironment`) the marginal is (x, y, heading) and the bound ignores the heading:
+    the environment's half-planes are those of the configuration space of the footprint's
+    circumscribed disc about the reference point, so the bound covers every heading and is
+    conservative (a long robot in a narrow passage may be rejected here and accepted by
+    ``monte_carlo``, which places the footprint exactly).
     """
 
     name = "gaussian_bound"
@@ -334,6 +408,9 @@ class GaussianBoundChance:
     def __init__(self, environment: Environment, delta: float) -> None:
         self.environment = environment
         self.delta = _check_delta(delta)
+        #: the marginal's size: 3 (x, y, heading) for a robot with a footprint, whose
+        #: heading the bound does not need (it bounds the circumscribed disc)
+        self.dim = 2 if getattr(environment, "footprint", None) is None else 3
         groups = list(environment.obstacle_halfplanes) + list(environment.wall_halfplanes)
         self._a = np.concatenate([g[0] for g in groups])  # (F, 2)
         self._b = np.concatenate([g[1] for g in groups])  # (F,)
@@ -345,7 +422,8 @@ class GaussianBoundChance:
     def face_probabilities(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
         r"""(S, F) matrix of :math:`P(a_j^\top p \le b_j)` over all stacked faces (obstacle
         hulls first, in order, then the four walls)."""
-        mu, sig, _ = _check_inputs(means, covs, None)
+        mu, sig, _ = _check_inputs(means, covs, None, self.dim)
+        mu, sig = mu[:, :2], sig[:, :2, :2]
         a, b = self._a, self._b
         d = b[None, :] - mu @ a.T  # (S, F) signed margin b - a.mu
         sym = 0.5 * (sig + np.swapaxes(sig, 1, 2))
@@ -377,7 +455,7 @@ class GaussianBoundChance:
         -------
         (S,) float ndarray in [0, 1]
         """
-        mu, sig, _ = _check_inputs(means, covs, clearance)
+        mu, sig, _ = _check_inputs(means, covs, clearance, self.dim)
         if mu.shape[0] == 0:
             return np.zeros(0)
         face = self.face_probabilities(mu, sig)

@@ -1,0 +1,339 @@
+r"""Robot footprints: a polygon in the body frame, placed by the state's position and heading.
+
+A :class:`Footprint` is a simple polygon given in the body frame (its origin is the model's
+reference point, the state's position; its x axis points along the heading).  At a pose
+``(x, y, th)`` it occupies ``{(x, y) + Rot(th) b : b in footprint}``.
+
+:class:`FootprintEnvironment` is the map such a robot plans in.  Queries with *poses*
+(``(..., 3)`` arrays ``x, y, th``) are exact for the footprint: a pose collides when the
+placed polygon meets an obstacle (touching counts) or is not strictly inside the bounds.
+Queries with bare positions (``(..., 2)``, no heading) answer for every heading at once,
+that is for the footprint's circumscribed disc about the reference point (radius
+:attr:`Footprint.radius`): the inherited :class:`~bbt.engine.environment.Environment` is the
+configuration space of that disc (:meth:`Environment.for_robot_radius`, mitred, so it
+contains the exact Minkowski sum).  The analytic chance bound (``gaussian_bound``) therefore
+sees the circumscribed disc -- conservative -- while the Monte Carlo evaluator places the
+footprint at every draw, heading included (:func:`bbt.plugins.chance`).
+
+Collision tests are vectorised in NumPy: a convex footprint against a convex obstacle (boxes
+and convex polygons, through their half-planes) by the separating-axis theorem -- two convex
+polygons are disjoint exactly when the face normals of one of them separate them, so it is
+enough to test the obstacle's outward normals against the placed footprint's vertices and
+the placed footprint's outward normals against the obstacle's vertices; shapely serves the
+non-convex footprints and obstacles.  Every obstacle is tested only against the poses whose
+placed footprint's bounding box meets the obstacle's.
+
+Nominal paths (:meth:`FootprintEnvironment.paths_free` with poses) are checked with the
+footprint *swept* between consecutive nominal states, conservatively: between two steps the
+reference point is taken to move on the straight segment and the heading to turn at a
+constant rate the shorter way (as the point robot's polyline check takes the segments between
+steps), and every body point then stays within ``R (1 - cos(dth / 2))`` of the chord between
+its two placements (``R`` the circumscribed radius, ``dth`` the heading change), so the
+region swept over the step lies in the convex hull of the two placed footprints grown by
+that distance.  That hull (exact for a convex footprint that only translates) is what is
+tested.  Clearances (the Monte Carlo evaluator's exact skip) are the reference point's
+distance to the collision set minus ``R``: no placed footprint comes closer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from bbt.engine.environment import Environment, EnvironmentSpecError
+from bbt.engine.geometry import wrap_angle
+
+__all__ = ["Footprint", "FootprintEnvironment", "collision_coords"]
+
+_CHUNK = 8192
+
+
+class Footprint:
+    """A simple polygon in the body frame and the index of the heading state.
+
+    Parameters
+    ----------
+    vertices : (V, 2) array_like
+        The polygon's vertices in the body frame (V >= 3; closed or not; either orientation).
+        Must be finite, simple (no self-intersections) and of positive area.
+    heading : int
+        The index of the heading state that rotates it.
+
+    Attributes
+    ----------
+    vertices : (V, 2) ndarray
+        Counter-clockwise, without the closing vertex.
+    radius : float
+        Circumscribed radius about the reference point: ``max ||v||``.
+    convex : bool
+    polygon : shapely.Polygon
+        The body-frame polygon.
+    """
+
+    def __init__(self, vertices, heading: int) -> None:
+        try:
+            v = np.asarray(vertices, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise EnvironmentSpecError(f"footprint must be a list of [x, y] vertices: {exc}") \
+                from None
+        if v.ndim != 2 or v.shape[1] != 2:
+            raise EnvironmentSpecError(
+                f"footprint must be a list of [x, y] vertices, got shape {v.shape}")
+        if not np.isfinite(v).all():
+            raise EnvironmentSpecError("footprint vertices must be finite")
+        if v.shape[0] >= 2 and np.array_equal(v[0], v[-1]):
+            v = v[:-1]
+        if v.shape[0] < 3:
+            raise EnvironmentSpecError(
+                f"footprint needs at least 3 distinct vertices, got {v.shape[0]}")
+        poly = shapely.Polygon(v)
+        if not poly.is_valid:
+            raise EnvironmentSpecError(
+                f"footprint is not a simple polygon: {shapely.is_valid_reason(poly)}")
+        if not poly.area > 0:
+            raise EnvironmentSpecError("footprint has zero area")
+        poly = shapely.orient_polygons(poly, exterior_cw=False)
+        ring = np.asarray(poly.exterior.coords, dtype=float)[:-1]
+        keep = np.any(ring != np.roll(ring, 1, axis=0), axis=1)
+        ring = np.ascontiguousarray(ring[keep])
+        ring.setflags(write=False)
+        if int(heading) != heading or heading < 0:
+            raise EnvironmentSpecError(f"heading index must be an integer >= 0, got {heading}")
+        self.heading = int(heading)
+        self.vertices = ring
+        self.polygon = poly
+        self.radius = float(np.max(np.hypot(ring[:, 0], ring[:, 1])))
+        e = np.roll(ring, -1, axis=0) - ring
+        cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+        self.convex = bool(np.all(cross >= -1e-12 * max(self.radius, 1.0) ** 2))
+        length = np.hypot(e[:, 0], e[:, 1])
+        ok = length > 0
+        # outward normals of the CCW ring and the offsets n . v of its edges (body frame)
+        self._normals = np.column_stack([e[ok, 1], -e[ok, 0]]) / length[ok, None]
+        self._offsets = np.einsum("ij,ij->i", self._normals, ring[ok])
+
+    def __repr__(self) -> str:
+        return (f"Footprint({self.vertices.tolist()}, heading={self.heading}, "
+                f"radius={self.radius:.4g})")
+
+    def place(self, poses: np.ndarray) -> np.ndarray:
+        """(N, V, 2) vertices of the footprint placed at (N, 3) poses ``x, y, th``."""
+        p = np.asarray(poses, dtype=float).reshape(-1, 3)
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        bx, by = self.vertices[:, 0], self.vertices[:, 1]
+        out = np.empty((p.shape[0], bx.size, 2))
+        out[:, :, 0] = p[:, 0, None] + c[:, None] * bx - s[:, None] * by
+        out[:, :, 1] = p[:, 1, None] + s[:, None] * bx + c[:, None] * by
+        return out
+
+    def polygons(self, poses: np.ndarray) -> np.ndarray:
+        """The placed footprints as an array of shapely polygons."""
+        return shapely.polygons(self.place(poses))
+
+
+def collision_coords(model, environment) -> list[int]:
+    """The state indices a collision test needs: the model's position, and the heading when
+    the environment is a :class:`FootprintEnvironment` (the chance constraint's marginal)."""
+    fp = getattr(environment, "footprint", None)
+    return list(model.position) + ([fp.heading] if fp is not None else [])
+
+
+class FootprintEnvironment(Environment):
+    """The map of a robot with a polygonal footprint (see the module docstring).
+
+    Built from the workspace map with :meth:`from_workspace`; :attr:`workspace` is that map,
+    :attr:`footprint` the footprint.  The inherited geometry (bounds, obstacles, half-planes)
+    is the configuration space of the circumscribed disc.
+    """
+
+    footprint: Footprint
+
+    @classmethod
+    def from_workspace(cls, workspace: Environment, footprint: Footprint
+                       ) -> FootprintEnvironment:
+        if not isinstance(footprint, Footprint):
+            raise EnvironmentSpecError("footprint must be a Footprint")
+        if workspace.workspace is not None:
+            raise EnvironmentSpecError("a footprint needs the workspace map, not a "
+                                       "configuration space")
+        disc = workspace.for_robot_radius(footprint.radius)
+        env = cls(disc.bounds, disc.obstacles, disc.regions,
+                  default_noise_std=disc.default_noise_std)
+        env.workspace = workspace
+        env.footprint = footprint
+        # the disc's radius is not the robot's: plots and messages speak of the footprint
+        env.robot_radius = 0.0
+        env.circumscribed_radius = footprint.radius
+        return env
+
+    def __repr__(self) -> str:
+        return f"FootprintEnvironment({self.workspace!r}, {self.footprint!r})"
+
+    # ------------------------------------------------------------------ pose queries
+    @staticmethod
+    def _is_pose(points) -> bool:
+        return np.shape(points)[-1:] == (3,)
+
+    def in_collision(self, points: np.ndarray) -> np.ndarray:
+        """Poses ``(..., 3)``: whether the placed footprint meets an obstacle or is not
+        strictly inside the bounds (exact).  Positions ``(..., 2)``: whether the footprint
+        collides at some heading, by its circumscribed disc (conservative)."""
+        if not self._is_pose(points):
+            return super().in_collision(points)
+        p = np.asarray(points, dtype=float)
+        flat = p.reshape(-1, 3)
+        out = np.empty(flat.shape[0], dtype=bool)
+        for s in range(0, flat.shape[0], _CHUNK):
+            out[s:s + _CHUNK] = footprints_collide(self.workspace, self.footprint,
+                                                   flat[s:s + _CHUNK])
+        return out.reshape(p.shape[:-1])
+
+    def clearance(self, points: np.ndarray) -> np.ndarray:
+        """A lower bound of the distance from the placed footprint (any heading) to the
+        collision set: the reference point's clearance in the workspace minus the
+        circumscribed radius, at least 0.  Accepts poses or positions."""
+        p = np.asarray(points, dtype=float)
+        if self._is_pose(p):
+            p = p[..., :2]
+        return np.maximum(self.workspace.clearance(p) - self.footprint.radius, 0.0)
+
+    def path_free(self, points: np.ndarray) -> bool:
+        p = np.asarray(points, dtype=float)
+        if p.ndim == 1:
+            p = p.reshape(1, -1)
+        return bool(self.paths_free([p])[0])
+
+    def paths_free(self, polylines) -> np.ndarray:
+        """Poses ``(K_i, 3)``: whether the footprint swept along each polyline of poses stays
+        free (conservative, see the module docstring).  Positions: the circumscribed disc."""
+        lines = [np.asarray(p, dtype=float) for p in polylines]
+        if not lines or not all(self._is_pose(p) for p in lines):
+            return super().paths_free(lines)
+        for p in lines:
+            if p.ndim != 2 or p.shape[0] < 1:
+                raise ValueError(f"poses must have shape (K >= 1, 3), got {p.shape}")
+        return swept_free(self.workspace, self.footprint, lines)
+
+
+# ---------------------------------------------------------------------- the tests
+def _sat_hit(V: np.ndarray, poses: np.ndarray, fp: Footprint, a: np.ndarray, b: np.ndarray,
+             W: np.ndarray, tol: float) -> np.ndarray:
+    """Separating-axis test of placed convex footprints (vertices ``V`` (C, V, 2) at ``poses``
+    (C, 3)) against one convex obstacle ``{p : a p <= b}`` with vertices ``W`` (M, 2): True
+    where no axis separates them by more than ``tol`` (closed sets: touching collides)."""
+    # obstacle faces: the footprint lies beyond face j when all its vertices do
+    proj = V @ a.T                                           # (C, V, F)
+    sep = (proj.min(axis=1) - b > tol).any(axis=1)
+    # footprint faces, rotated: n(th) = Rot(th) n_e, offset n_e . v_e + n(th) . centre
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    nb = fp._normals
+    nx = c[:, None] * nb[:, 0] - s[:, None] * nb[:, 1]         # (C, E)
+    ny = s[:, None] * nb[:, 0] + c[:, None] * nb[:, 1]
+    off = fp._offsets + nx * poses[:, 0, None] + ny * poses[:, 1, None]
+    wproj = nx[:, :, None] * W[:, 0] + ny[:, :, None] * W[:, 1]   # (C, E, M)
+    sep |= (wproj.min(axis=2) - off > tol).any(axis=1)
+    return ~sep
+
+
+def _obstacle_vertices(env: Environment) -> list[np.ndarray]:
+    got = getattr(env, "_footprint_obstacle_vertices", None)
+    if got is None:
+        got = [np.ascontiguousarray(np.asarray(o.convex_hull.exterior.coords, float)[:-1])
+               for o in env.obstacles]
+        env._footprint_obstacle_vertices = got
+    return got
+
+
+def footprints_collide(env: Environment, fp: Footprint, poses: np.ndarray) -> np.ndarray:
+    """(N,) bool: the footprint placed at each (N, 3) pose meets an obstacle of ``env`` or is
+    not strictly inside its bounds (non-finite poses collide).  Exact; convex pairs by the
+    separating-axis theorem, the others by shapely."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    n = poses.shape[0]
+    finite = np.isfinite(poses).all(axis=1)
+    safe = np.where(finite[:, None], poses, 0.0)
+    V = fp.place(safe)                                         # (N, V, 2)
+    (x0, x1), (y0, y1) = env.bounds.tolist()
+    vx, vy = V[:, :, 0], V[:, :, 1]
+    hit = ~finite | ~((vx > x0) & (vx < x1) & (vy > y0) & (vy < y1)).all(axis=1)
+    if not env.obstacles or n == 0:
+        return hit
+    lo = V.min(axis=1)
+    hi = V.max(axis=1)
+    bb = env._obs_bbox
+    tol = env.tolerance
+    verts = _obstacle_vertices(env)
+    polys = None
+    for i, obstacle in enumerate(env.obstacles):
+        cand = np.flatnonzero(~hit & (lo[:, 0] <= bb[i, 2]) & (hi[:, 0] >= bb[i, 0])
+                              & (lo[:, 1] <= bb[i, 3]) & (hi[:, 1] >= bb[i, 1]))
+        if cand.size == 0:
+            continue
+        if fp.convex and env.convex[i]:
+            a, b = env.obstacle_halfplanes[i]
+            hit[cand] = _sat_hit(V[cand], safe[cand], fp, a, b, verts[i], tol)
+        else:
+            if polys is None:
+                polys = np.empty(n, dtype=object)
+            need = cand[[polys[j] is None for j in cand]]
+            if need.size:
+                polys[need] = shapely.polygons(V[need])
+            hit[cand] = shapely.intersects(obstacle, polys[cand])
+    return hit
+
+
+def swept_free(env: Environment, fp: Footprint, lines: list[np.ndarray]) -> np.ndarray:
+    """Per polyline of (K, 3) poses: whether the footprint swept along it (conservatively:
+    the convex hull of consecutive placements grown by ``R (1 - cos(dth / 2))``) stays
+    strictly inside the bounds and off every obstacle."""
+    out = np.zeros(len(lines), dtype=bool)
+    if not lines:
+        return out
+    lens = np.array([p.shape[0] for p in lines])
+    P = np.concatenate(lines)
+    g = np.repeat(np.arange(len(lines)), lens)
+    bad_line = np.zeros(len(lines), dtype=bool)
+    bad_line[g[~np.isfinite(P).all(axis=1)]] = True
+    P = np.where(np.isfinite(P), P, 0.0)
+    # every placement itself (exact)
+    hit = footprints_collide(env, fp, P)
+    bad_line[g[hit]] = True
+    # the steps between consecutive placements of one polyline
+    same = g[1:] == g[:-1]
+    k = np.flatnonzero(same & ~bad_line[g[:-1]])
+    if k.size:
+        p0, p1 = P[k], P[k + 1]
+        R = fp.radius
+        dth = np.abs(wrap_angle(p1[:, 2] - p0[:, 2]))
+        eps = R * (1.0 - np.cos(0.5 * dth))
+        step = np.hypot(p1[:, 0] - p0[:, 0], p1[:, 1] - p0[:, 1])
+        # the swept region lies within R + step of the first reference point
+        near = env.clearance(p0[:, :2]) <= R + step + eps + 4 * env.tolerance
+        k, p0, p1, eps = k[near], p0[near], p1[near], eps[near]
+        if k.size:
+            # a turn the longer way round would not be the constant-rate turn assumed here
+            ends = np.concatenate([fp.place(p0), fp.place(p1)], axis=1)     # (M, 2V, 2)
+            (x0, x1), (y0, y1) = env.bounds.tolist()
+            ex, ey = ends[:, :, 0], ends[:, :, 1]
+            e = eps[:, None]
+            inside = ((ex > x0 + e) & (ex < x1 - e) & (ey > y0 + e) & (ey < y1 - e)).all(axis=1)
+            blocked = ~inside
+            if env.obstacles:
+                cand = np.flatnonzero(inside)
+                if cand.size:
+                    hulls = shapely.convex_hull(shapely.multipoints(ends[cand]))
+                    union = env._union
+                    d = shapely.distance(union, hulls)
+                    blocked[cand] = d <= eps[cand] + env.tolerance
+            bad_line[g[k[blocked]]] = True
+    out[:] = ~bad_line
+    return out
+
+
+def describe(fp: Footprint) -> str:
+    """One line for summaries."""
+    return (f"footprint of {len(fp.vertices)} vertices, circumscribed radius {fp.radius:.3g} "
+            f"about the reference point (heading: state {fp.heading}); Monte Carlo places it "
+            f"at every draw; gaussian_bound bounds it by the circumscribed disc "
+            f"(conservative)")
+
