@@ -119,6 +119,10 @@ def _parser() -> argparse.ArgumentParser:
                          "(what the prediction assumed)")
     ps.add_argument("--json", type=Path, default=None, metavar="FILE")
     ps.add_argument("--plot", type=Path, default=None, metavar="FILE")
+    ps.add_argument("--robot-from", type=Path, default=None, metavar="FILE",
+                    help="execute the plan with the robot of this problem file's [robot] "
+                         "table (no table: a point robot) instead of the one it was planned "
+                         "for, e.g. a point robot's plan by a car with a footprint")
 
     pb = sub.add_parser("bench", help="performance benchmarks (figures, not tests)",
                         description="propagation: batched covariance recursion vs the "
@@ -220,6 +224,8 @@ def _summary(result, problem, sim=None) -> str:
                      f"best cost {result.best_cost:.3f}, "
                      f"max collision probability {result.path.max_collision_probability:.3f}"
                      f" (delta {problem.delta})")
+    if getattr(problem.environment, "footprint", None) is not None:
+        lines.append(f"  robot: {_robot_text(problem.environment)}")
     if result.note:
         lines.append(f"  note: {result.note}")
     if result.diagnosis is not None:
@@ -234,6 +240,18 @@ def _summary(result, problem, sim=None) -> str:
                      f"{sim.collision_rate_any:.3f}")
         lines.extend(f"    {line}" for line in sim.lines())
     return "\n".join(lines)
+
+
+def _robot_text(env) -> str:
+    """``a point robot`` / ``a disc of radius 0.3`` / ``a footprint ...``."""
+    fp = getattr(env, "footprint", None)
+    if fp is not None:
+        from bbt.engine.footprint import describe
+
+        return describe(fp)
+    if env.robot_radius > 0:
+        return f"a disc of radius {env.robot_radius:g}"
+    return "a point robot"
 
 
 def _settings_text(result) -> str:
@@ -324,7 +342,12 @@ def _run_simulate(args) -> int:
     if args.runs < 1:
         raise BadInput("--runs must be at least 1")
     try:
-        problem, path, doc = load_plan(args.plan)
+        robot = None
+        if args.robot_from is not None:
+            from bbt.apps.config import parse_toml
+
+            robot = parse_toml(args.robot_from).get("robot", {})
+        problem, path, doc = load_plan(args.plan, robot=robot)
     except BBTError as exc:
         raise BadInput(str(exc)) from None
     sim = simulate_plan(path, problem, runs=args.runs, seed=args.seed, noise_at=args.noise_at)
@@ -332,6 +355,10 @@ def _run_simulate(args) -> int:
     print(f"{args.plan}: {problem.name}, {doc['planner'].upper()} seed {doc['seed']}, "
           f"{len(path.controls)} steps, {sim.runs} runs (sensing noise at the "
           f"{args.noise_at} position)")
+    if robot is not None:
+        print(f"  robot from {args.robot_from}: {_robot_text(problem.environment)} (the "
+              f"plan was made for {_robot_text(load_plan(args.plan)[0].environment)}; its "
+              "predicted probabilities are for that robot)")
     print(f"  predicted max collision probability {path.max_collision_probability:.4f}; "
           f"runs that ever collide {sim.collision_rate_any:.4f}")
     print(f"  position covariance, empirical vs predicted: max relative error "

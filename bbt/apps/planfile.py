@@ -68,8 +68,13 @@ def save_plan(path: str | Path, result, problem_doc: dict, source: str = "", tre
     return doc
 
 
-def load_plan(path: str | Path):
+def load_plan(path: str | Path, robot: dict | None = None):
     """Read a plan file: returns ``(problem, PlanPath, document)``.
+
+    ``robot`` (a ``[robot]`` table, e.g. another problem file's) replaces the robot the plan
+    was made for, so that the plan can be validated against a different robot (``bbt
+    simulate --robot-from``): a plan for a point robot executed by a car with a footprint.
+    The returned document is unchanged.
 
     Raises :class:`PlanFileError` naming the file and the field for anything malformed.
     """
@@ -89,8 +94,13 @@ def load_plan(path: str | Path):
     for key in ("problem", "plan", "planner", "seed"):
         if key not in doc:
             raise PlanFileError(f"{path}: {key}: missing")
+    problem_doc = doc["problem"]
+    if robot is not None:
+        if not isinstance(robot, dict) or not isinstance(problem_doc, dict):
+            raise PlanFileError(f"{path}: robot: expected a [robot] table, got {robot!r}")
+        problem_doc = {**problem_doc, "robot": robot}
     try:
-        problem, _ = problem_from_dict(doc["problem"], source=f"{path}: problem")
+        problem, _ = problem_from_dict(problem_doc, source=f"{path}: problem")
     except ConfigError as exc:
         raise PlanFileError(str(exc)) from None
     pl = doc["plan"]

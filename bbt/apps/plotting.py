@@ -59,6 +59,8 @@ def draw_environment(ax, env) -> None:
     cspace = env if env.workspace is not None else None
     if cspace is not None:
         env = env.workspace
+    if getattr(cspace, "footprint", None) is not None:
+        cspace = None      # a footprint is drawn along the plan (draw_plan), not as a disc
     (x0, x1), (y0, y1) = env.bounds
     for geom, _std in env.regions:
         ax.add_patch(MplPolygon(np.asarray(geom.exterior.coords), closed=True,
@@ -136,7 +138,26 @@ def draw_rejections(ax, diagnosis) -> None:
                     f"(delta {f['delta']:.2g})")
 
 
-def draw_plan(ax, path, pos=(0, 1), nsig: float = 2.0, every: int = 5, color="#2ca02c") -> None:
+def draw_footprints(ax, states, footprint, pos=(0, 1), every: int = 10, color="#2ca02c",
+                    label=None) -> None:
+    """The robot's footprint (:class:`bbt.engine.footprint.Footprint`) placed at every
+    ``every``-th of the (full) nominal ``states``, and at the last one."""
+    from matplotlib.collections import PolyCollection
+
+    ks = np.unique(np.append(np.arange(0, len(states), max(int(every), 1)), len(states) - 1))
+    poses = np.asarray(states, float)[ks][:, [*pos, footprint.heading]]
+    ax.add_collection(PolyCollection(footprint.place(poses), closed=True, facecolors="none",
+                                     edgecolors=color, linewidths=0.6, alpha=0.8, zorder=5,
+                                     label=label))
+
+
+def draw_plan(ax, path, pos=(0, 1), nsig: float = 2.0, every: int = 5, color="#2ca02c",
+              footprint=None) -> None:
+    """The nominal plan, a ``nsig``-sigma ellipse every ``every`` steps, its vertices, and
+    (``footprint``) the robot's footprint every ``2 every`` steps."""
+    if footprint is not None:
+        draw_footprints(ax, path.states, footprint, pos, every=2 * every, color=color,
+                        label=f"footprint at the nominal, every {2 * every} steps")
     p = path.states[:, list(pos)]
     ax.plot(p[:, 0], p[:, 1], "-", color=color, lw=1.8, zorder=5, label="nominal plan")
     ks = np.arange(0, len(p), every)
@@ -191,7 +212,8 @@ def plot_result(result, problem, filename=None, sim=None, title=None, show_tree=
     if sim is not None:
         draw_simulation(ax, sim, pos)
     if result.path is not None:
-        draw_plan(ax, result.path, pos, nsig)
+        draw_plan(ax, result.path, pos, nsig,
+                  footprint=getattr(problem.environment, "footprint", None))
         handles.append(Line2D([], [], color="#2ca02c", lw=0.8, marker="o", mfc="none",
                               ls="none", ms=8, label=f"plan: {nsig:g}-sigma ellipse of "
                               "predicted P (position), every 5 steps"))
@@ -250,7 +272,7 @@ def plot_simulation(path, problem, sim, filename=None):
                                   gridspec_kw={"width_ratios": [1.1, 1]})
     draw_environment(ax, problem.environment)
     draw_simulation(ax, sim, pos, max_runs=200)
-    draw_plan(ax, path, pos)
+    draw_plan(ax, path, pos, footprint=getattr(problem.environment, "footprint", None))
     _endpoints(ax, problem)
     ax.set_title(f"{problem.name}: {sim.runs} closed-loop runs, per-step collision rate max "
                  f"{sim.collision_rate_max_step:.3f} (delta {problem.delta})", fontsize=9)

@@ -40,6 +40,7 @@ from __future__ import annotations
 import numpy as np
 import shapely
 
+from bbt.engine import kernels as _kernels
 from bbt.engine.environment import Environment, EnvironmentSpecError
 from bbt.engine.geometry import wrap_angle
 
@@ -156,9 +157,17 @@ class FootprintEnvironment(Environment):
         if workspace.workspace is not None:
             raise EnvironmentSpecError("a footprint needs the workspace map, not a "
                                        "configuration space")
-        disc = workspace.for_robot_radius(footprint.radius)
+        try:
+            disc = workspace.for_robot_radius(footprint.radius)
+            fits = True
+        except EnvironmentSpecError:
+            # a long robot in a narrow map: its circumscribed disc fits nowhere, so every
+            # heading-free query collides (the analytic bound refuses such a map)
+            disc, fits = workspace, False
         env = cls(disc.bounds, disc.obstacles, disc.regions,
                   default_noise_std=disc.default_noise_std)
+        #: whether the circumscribed disc fits inside the bounds somewhere
+        env.disc_fits = fits
         env.workspace = workspace
         env.footprint = footprint
         # the disc's radius is not the robot's: plots and messages speak of the footprint
@@ -179,6 +188,8 @@ class FootprintEnvironment(Environment):
         strictly inside the bounds (exact).  Positions ``(..., 2)``: whether the footprint
         collides at some heading, by its circumscribed disc (conservative)."""
         if not self._is_pose(points):
+            if not self.disc_fits:
+                return np.ones(self._as_points(points)[1], dtype=bool)
             return super().in_collision(points)
         p = np.asarray(points, dtype=float)
         flat = p.reshape(-1, 3)
@@ -208,6 +219,8 @@ class FootprintEnvironment(Environment):
         free (conservative, see the module docstring).  Positions: the circumscribed disc."""
         lines = [np.asarray(p, dtype=float) for p in polylines]
         if not lines or not all(self._is_pose(p) for p in lines):
+            if not self.disc_fits:
+                return np.zeros(len(lines), dtype=bool)
             return super().paths_free(lines)
         for p in lines:
             if p.ndim != 2 or p.shape[0] < 1:
@@ -244,11 +257,160 @@ def _obstacle_vertices(env: Environment) -> list[np.ndarray]:
     return got
 
 
+# ---------------------------------------------------------------------- compiled twins
+def _pose_hit(px, py, th, bx, by, vx, vy, xmin, xmax, ymin, ymax, obs_bbox, face_start,
+              face_a, face_b, vert_start, verts, fnx, fny, foff, tol):  # pragma: no cover
+    """One pose of :func:`footprints_collide` for a convex footprint and convex obstacles
+    (the compiled twin of the NumPy code: the same tests, point by point)."""
+    c = np.cos(th)
+    s = np.sin(th)
+    nv = bx.shape[0]
+    lo_x = np.inf
+    hi_x = -np.inf
+    lo_y = np.inf
+    hi_y = -np.inf
+    for j in range(nv):
+        x = px + c * bx[j] - s * by[j]
+        y = py + s * bx[j] + c * by[j]
+        if not (x > xmin and x < xmax and y > ymin and y < ymax):
+            return True
+        vx[j] = x
+        vy[j] = y
+        lo_x = min(lo_x, x)
+        hi_x = max(hi_x, x)
+        lo_y = min(lo_y, y)
+        hi_y = max(hi_y, y)
+    for o in range(obs_bbox.shape[0]):
+        if (lo_x > obs_bbox[o, 2] or hi_x < obs_bbox[o, 0] or lo_y > obs_bbox[o, 3]
+                or hi_y < obs_bbox[o, 1]):
+            continue
+        separated = False
+        for f in range(face_start[o], face_start[o + 1]):
+            m = np.inf
+            for j in range(nv):
+                m = min(m, vx[j] * face_a[f, 0] + vy[j] * face_a[f, 1])
+            if m - face_b[f] > tol:
+                separated = True
+                break
+        if not separated:
+            for e in range(fnx.shape[0]):
+                nx = c * fnx[e] - s * fny[e]
+                ny = s * fnx[e] + c * fny[e]
+                off = foff[e] + nx * px + ny * py
+                m = np.inf
+                for w in range(vert_start[o], vert_start[o + 1]):
+                    m = min(m, nx * verts[w, 0] + ny * verts[w, 1])
+                if m - off > tol:
+                    separated = True
+                    break
+        if not separated:
+            return True
+    return False
+
+
+_pose_hit_jit = (None if _kernels.numba is None
+                 else _kernels.numba.njit(inline="always")(_pose_hit))
+
+
+def _poses_hit(P, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start, face_a, face_b,
+               vert_start, verts, fnx, fny, foff, tol):  # pragma: no cover - compiled
+    n = P.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    vx = np.empty(bx.shape[0])
+    vy = np.empty(bx.shape[0])
+    for i in range(n):
+        if not (np.isfinite(P[i, 0]) and np.isfinite(P[i, 1]) and np.isfinite(P[i, 2])):
+            out[i] = True
+            continue
+        out[i] = _pose_hit_jit(P[i, 0], P[i, 1], P[i, 2], bx, by, vx, vy, xmin, xmax, ymin,
+                               ymax, obs_bbox, face_start, face_a, face_b, vert_start, verts,
+                               fnx, fny, foff, tol)
+    return out
+
+
+def _mc_counts(mu, L, start, limit, z, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start,
+               face_a, face_b, vert_start, verts, fnx, fny, foff, tol):  # pragma: no cover
+    """Per step: how many draws ``mu + L z[i]``, ``i >= start``, place the footprint in
+    collision, counting up to ``limit``; and how many were tested."""
+    S = mu.shape[0]
+    N = z.shape[0]
+    hits = np.zeros(S, dtype=np.int64)
+    tested = np.zeros(S, dtype=np.int64)
+    vx = np.empty(bx.shape[0])
+    vy = np.empty(bx.shape[0])
+    for s in range(S):
+        cnt = 0
+        for i in range(start[s], N):
+            z0, z1, z2 = z[i, 0], z[i, 1], z[i, 2]
+            p0 = mu[s, 0] + (L[s, 0, 0] * z0 + L[s, 0, 1] * z1 + L[s, 0, 2] * z2)
+            p1 = mu[s, 1] + (L[s, 1, 0] * z0 + L[s, 1, 1] * z1 + L[s, 1, 2] * z2)
+            p2 = mu[s, 2] + (L[s, 2, 0] * z0 + L[s, 2, 1] * z1 + L[s, 2, 2] * z2)
+            tested[s] += 1
+            if _pose_hit_jit(p0, p1, p2, bx, by, vx, vy, xmin, xmax, ymin, ymax,
+                             obs_bbox, face_start, face_a, face_b, vert_start, verts, fnx,
+                             fny, foff, tol):
+                cnt += 1
+                if cnt >= limit[s]:
+                    break
+        hits[s] = cnt
+    return hits, tested
+
+
+_poses_hit_jit = _kernels._njit(_poses_hit)
+_mc_counts_jit = _kernels._njit(_mc_counts)
+
+
+def _kernel_geometry(env: Environment, fp: Footprint):
+    """The arrays the compiled tests take, or None when they cannot serve (Numba off, a
+    non-convex footprint or obstacle)."""
+    if _kernels._off() or _poses_hit_jit is None or not fp.convex or not all(env.convex):
+        return None
+    key = ("_footprint_kernel_geometry", id(fp))
+    geo = getattr(env, "_footprint_kernel_cache", {}).get(key)
+    if geo is None:
+        hp = env.obstacle_halfplanes
+        verts = _obstacle_vertices(env)
+        face_start = np.cumsum([0] + [len(b) for _, b in hp]).astype(np.int64)
+        vert_start = np.cumsum([0] + [len(v) for v in verts]).astype(np.int64)
+        def cat(xs, k):
+            return (np.ascontiguousarray(np.concatenate(xs)) if xs
+                       else np.zeros((0, k)) if k else np.zeros(0))
+        (xmin, xmax), (ymin, ymax) = env.bounds.tolist()
+        geo = (np.ascontiguousarray(fp.vertices[:, 0]), np.ascontiguousarray(fp.vertices[:, 1]),
+               float(xmin), float(xmax), float(ymin), float(ymax),
+               np.ascontiguousarray(env._obs_bbox, dtype=float).reshape(-1, 4), face_start,
+               cat([a for a, _ in hp], 2), cat([b for _, b in hp], 0), vert_start,
+               cat(verts, 2), np.ascontiguousarray(fp._normals[:, 0]),
+               np.ascontiguousarray(fp._normals[:, 1]), np.ascontiguousarray(fp._offsets),
+               float(env.tolerance))
+        cache = getattr(env, "_footprint_kernel_cache", None)
+        if cache is None:
+            cache = env._footprint_kernel_cache = {}
+        cache[key] = (fp, geo)       # keep fp alive so that its id stays unique
+        return geo
+    return geo[1]
+
+
+def mc_counts(env: Environment, fp: Footprint, mu, L, start, limit, z):
+    """Compiled Monte Carlo hit counts for footprints (see :func:`_mc_counts`), or None."""
+    geo = _kernel_geometry(env, fp)
+    if geo is None:
+        return None
+    return _mc_counts_jit(np.ascontiguousarray(mu, dtype=float),
+                          np.ascontiguousarray(L, dtype=float),
+                          np.asarray(start, dtype=np.int64), np.asarray(limit, dtype=np.int64),
+                          np.ascontiguousarray(z, dtype=float), *geo)
+
+
 def footprints_collide(env: Environment, fp: Footprint, poses: np.ndarray) -> np.ndarray:
     """(N,) bool: the footprint placed at each (N, 3) pose meets an obstacle of ``env`` or is
     not strictly inside its bounds (non-finite poses collide).  Exact; convex pairs by the
-    separating-axis theorem, the others by shapely."""
+    separating-axis theorem, the others by shapely.  A compiled twin serves convex
+    footprints among convex obstacles (same tests, same results)."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    geo = _kernel_geometry(env, fp)
+    if geo is not None:
+        return _poses_hit_jit(np.ascontiguousarray(poses), *geo)
     n = poses.shape[0]
     finite = np.isfinite(poses).all(axis=1)
     safe = np.where(finite[:, None], poses, 0.0)
@@ -332,8 +494,7 @@ def swept_free(env: Environment, fp: Footprint, lines: list[np.ndarray]) -> np.n
 
 def describe(fp: Footprint) -> str:
     """One line for summaries."""
-    return (f"footprint of {len(fp.vertices)} vertices, circumscribed radius {fp.radius:.3g} "
-            f"about the reference point (heading: state {fp.heading}); Monte Carlo places it "
-            f"at every draw; gaussian_bound bounds it by the circumscribed disc "
-            f"(conservative)")
-
+    return (f"a polygon footprint of {len(fp.vertices)} vertices, circumscribed radius "
+            f"{fp.radius:.3g} about the reference point (heading: state {fp.heading}); "
+            "monte_carlo places it at every draw; gaussian_bound bounds it by the "
+            "circumscribed disc (conservative)")

@@ -336,6 +336,15 @@ class MonteCarloChance:
             return prob
         limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
         z = self._zsorted
+        from bbt.engine.footprint import mc_counts
+
+        res = mc_counts(self.environment.workspace, self.footprint, mu[todo], L[todo], start,
+                        np.full(todo.size, limit), z)
+        if res is not None:
+            hits, tested = res
+            self.points_tested += int(tested.sum())
+            prob[todo] = hits / N
+            return prob
         counts = N - start
         hits = np.zeros(todo.size, dtype=np.int64)
         # evaluate in blocks of steps so that memory stays bounded
@@ -411,6 +420,11 @@ class GaussianBoundChance:
         #: the marginal's size: 3 (x, y, heading) for a robot with a footprint, whose
         #: heading the bound does not need (it bounds the circumscribed disc)
         self.dim = 2 if getattr(environment, "footprint", None) is None else 3
+        if self.dim == 3 and not environment.disc_fits:
+            raise ParameterError(
+                "gaussian_bound bounds a footprint by its circumscribed disc (radius "
+                f"{environment.footprint.radius:.3g}), which does not fit inside the bounds: "
+                "use chance.method = \"monte_carlo\", which places the footprint exactly")
         groups = list(environment.obstacle_halfplanes) + list(environment.wall_halfplanes)
         self._a = np.concatenate([g[0] for g in groups])  # (F, 2)
         self._b = np.concatenate([g[1] for g in groups])  # (F,)

@@ -1,0 +1,263 @@
+"""Polygon footprints rotated by the heading (bbt.engine.footprint), checked against
+brute-force shapely placements, Gaussian tails and an independent Monte Carlo."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from scipy.stats import norm
+
+from bbt.api import plan
+from bbt.apps.config import ConfigError, load_problem
+from bbt.base.errors import ParameterError
+from bbt.engine import kernels
+from bbt.engine.environment import Environment, box
+from bbt.engine.footprint import (
+    Footprint,
+    FootprintEnvironment,
+    collision_coords,
+    footprints_collide,
+)
+from bbt.engine.propagation import propagate_batch
+from bbt.plugins.chance import GaussianBoundChance, MonteCarloChance
+
+HERE = Path(__file__).resolve().parents[1] / "experiments"
+CAR4 = HERE / "car4_symbolic.toml"
+ENV1 = HERE / "double_integrator_env1.toml"
+RECT = [[-1.0, -0.5], [1.0, -0.5], [1.0, 0.5], [-1.0, 0.5]]
+KITE = [[0.0, 0.0], [1.5, -0.3], [1.2, 0.8], [-0.4, 0.6]]          # convex, off-centre
+NOTCH = [[-1, -1], [1, -1], [1, 1], [0, 0.2], [-1, 1]]              # non-convex
+TRI = shapely.Polygon([(5, 5), (9, 5), (6, 8)])
+ELL = shapely.Polygon([(1, 1), (3, 1), (3, 2), (2, 2), (2, 4), (1, 4)])   # non-convex
+
+
+def brute(ws: Environment, fp: Footprint, poses: np.ndarray) -> np.ndarray:
+    """Shapely on the rotated polygons: meets an obstacle, or not strictly inside the bounds."""
+    polys = fp.polygons(poses)
+    (x0, x1), (y0, y1) = ws.bounds
+    out = ~shapely.contains_properly(shapely.box(x0, y0, x1, y1), polys)
+    if ws.obstacles:
+        out |= shapely.intersects(shapely.union_all(ws.obstacles), polys)
+    return out
+
+
+@pytest.mark.parametrize("verts", [RECT, KITE, NOTCH])
+@pytest.mark.parametrize("obstacles", [[box(4, 0.5, 4.5, 3), TRI], [box(4, 0.5, 4.5, 3), ELL]])
+def test_footprint_collision_is_the_brute_force_shapely_check(verts, obstacles):
+    ws = Environment([[0, 10], [0, 10]], obstacles)
+    fp = Footprint(verts, 2)
+    rng = np.random.default_rng(len(verts) + len(obstacles[1].exterior.coords))
+    poses = np.column_stack([rng.uniform(-0.5, 10.5, (20000, 2)), rng.uniform(-7, 7, 20000)])
+    truth = brute(ws, fp, poses)
+    assert 0.2 < truth.mean() < 0.95
+    np.testing.assert_array_equal(footprints_collide(ws, fp, poses), truth)
+    with kernels.use("numpy"):
+        np.testing.assert_array_equal(footprints_collide(ws, fp, poses), truth)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    np.testing.assert_array_equal(env.in_collision(poses.reshape(100, 200, 3)),
+                                  truth.reshape(100, 200))
+
+
+def test_touching_counts_and_non_finite_poses_collide():
+    ws = Environment([[0, 10], [0, 10]], [box(4, 4, 6, 6)])
+    fp = Footprint(RECT, 2)
+    poses = np.array([[3.0, 5.0, 0.0],            # front edge on the box's left face
+                      [3.0 - 1e-6, 5.0, 0.0],     # just clear
+                      [1.0, 5.0, 0.0],            # rear edge on the bounds
+                      [5.0, 3.0, math.pi / 2],    # rotated: its front on the box's bottom
+                      [np.nan, 5.0, 0.0]])
+    assert footprints_collide(ws, fp, poses).tolist() == [True, False, True, True, True]
+
+
+def test_clearance_is_a_lower_bound_of_the_placed_footprints_distance():
+    ws = Environment([[0, 10], [0, 10]], [box(4, 0.5, 4.5, 3), TRI])
+    fp = Footprint(KITE, 2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    rng = np.random.default_rng(5)
+    poses = np.column_stack([rng.uniform(0, 10, (3000, 2)), rng.uniform(-4, 4, 3000)])
+    polys = fp.polygons(poses)
+    walls = shapely.box(0, 0, 10, 10).exterior
+    d = np.minimum(shapely.distance(shapely.union_all(ws.obstacles), polys),
+                   shapely.distance(walls, polys))
+    d[brute(ws, fp, poses)] = 0.0
+    c = env.clearance(poses)
+    assert (c <= d + 1e-9).all() and (c > 0).mean() > 0.1
+    # positions without a heading: the circumscribed disc, also a lower bound
+    assert (env.clearance(poses[:, :2]) == c).all()
+
+
+def test_swept_check_is_conservative_and_exact_for_a_translation():
+    ws = Environment([[0, 20], [0, 10]], [box(8, 0, 9, 4), box(8, 5.2, 9, 10)])
+    fp = Footprint(RECT, 2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    # straight through the 1.2-wide gap at heading 0 (0.1 to spare on each side): free
+    line = np.column_stack([np.linspace(2, 15, 60), np.full(60, 4.6), np.zeros(60)])
+    assert env.paths_free([line]).tolist() == [True]
+    # a 0.2 lateral offset clips the gap's edge: blocked
+    assert env.paths_free([line + [0, 0.2, 0]]).tolist() == [False]
+    # random polylines: whatever the swept check accepts has every densely interpolated
+    # placement free (reference on the segment, heading turning the shorter way)
+    rng = np.random.default_rng(2)
+    lines = []
+    for _ in range(300):
+        a = np.array([rng.uniform(1, 19), rng.uniform(1, 9), rng.uniform(-3, 3)])
+        steps = rng.normal(0, [0.4, 0.4, 0.3], (6, 3))
+        lines.append(np.cumsum(np.vstack([a, steps]), axis=0))
+    ok = env.paths_free(lines)
+    assert 0.1 < ok.mean() < 0.9
+    t = np.linspace(0, 1, 25)[:, None]
+    for line in np.asarray(lines)[ok]:
+        d = line[1:] - line[:-1]
+        d[:, 2] = (d[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        dense = (line[:-1, None, :] + t[None] * d[:, None, :]).reshape(-1, 3)
+        assert not brute(ws, fp, dense).any()
+
+
+def _corridor(half_width: float):
+    return Environment([[-50, 50], [-half_width, half_width]])
+
+
+def test_a_long_robot_with_an_uncertain_heading_needs_more_room_than_its_disc():
+    """A 2 x 0.5 robot centred in a corridor 1.3 wide (y in [-0.65, 0.65]), lateral std
+    0.1: at heading 0 it touches a wall exactly when |y| >= 0.4 (a Gaussian tail, as the
+    disc of radius 0.25 at its centre); with a heading std of 0.1 rad its corners swing out,
+    and the probability (checked against an independent shapely Monte Carlo) is higher."""
+    ws = _corridor(0.65)
+    fp = Footprint([[-1, -0.25], [1, -0.25], [1, 0.25], [-1, 0.25]], 2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    s = 0.1
+    n = 40_000
+    mc = MonteCarloChance(env, 0.5, samples=n, seed=4)
+    mean = np.array([[0.0, 0.0, 0.0]])
+    fixed = np.array([[[0.01, 0, 0], [0, s * s, 0], [0, 0, 0.0]]])
+    tail = 2 * (1 - norm.cdf(0.4 / s))
+    p0 = mc.probabilities(mean, fixed)[0]
+    assert abs(p0 - tail) < 5 * math.sqrt(tail * (1 - tail) / n)
+    disc = MonteCarloChance(ws.for_robot_radius(0.25), 0.5, samples=n, seed=4)
+    pd = disc.probabilities(mean[:, :2], fixed[:, :2, :2])[0]
+    assert abs(pd - tail) < 5 * math.sqrt(tail * (1 - tail) / n)
+    turning = fixed.copy()
+    turning[0, 2, 2] = 0.1 ** 2
+    p = mc.probabilities(mean, turning)[0]
+    rng = np.random.default_rng(11)
+    draws = rng.multivariate_normal(mean[0], turning[0], size=n)
+    ref = brute(ws, fp, draws).mean()
+    assert abs(p - ref) < 5 * math.sqrt(ref * (1 - ref) * 2 / n)
+    assert p > 3 * tail and ref > 3 * tail
+    # the analytic bound uses the circumscribed disc, which does not fit in this corridor
+    with pytest.raises(ParameterError, match="circumscribed disc .* does not fit"):
+        GaussianBoundChance(env, 0.5)
+    # in a wider one it covers every heading: conservative
+    wide = FootprintEnvironment.from_workspace(_corridor(1.3), fp)
+    mean = np.array([[0.0, 0.8, 0.0]])
+    gb = GaussianBoundChance(wide, 0.5).probabilities(mean, turning)[0]
+    p = MonteCarloChance(wide, 0.5, samples=n, seed=4).probabilities(mean, turning)[0]
+    assert gb >= p > 0
+    assert gb == pytest.approx(GaussianBoundChance(_corridor(1.3).for_robot_radius(fp.radius),
+                                                   0.5).probabilities(mean[:, :2],
+                                                                      turning[:, :2, :2])[0])
+
+
+def test_the_skip_and_the_decision_mode_agree_with_the_full_estimate():
+    ws = Environment([[0, 10], [0, 10]], [box(4, 0.5, 4.5, 3), TRI])
+    env = FootprintEnvironment.from_workspace(ws, Footprint(KITE, 2))
+    rng = np.random.default_rng(8)
+    S = 300
+    mu = np.column_stack([rng.uniform(1, 9, (S, 2)), rng.uniform(-3, 3, S)])
+    A = rng.normal(0, 0.15, (S, 3, 3))
+    cov = A @ np.swapaxes(A, 1, 2)
+    mc = MonteCarloChance(env, 0.05, samples=400, seed=1)
+    full = mc.probabilities(mu, cov)
+    skipped = mc.probabilities(mu, cov, env.clearance(mu))
+    np.testing.assert_array_equal(full, skipped)
+    decided = mc.probabilities(mu, cov, env.clearance(mu), decide=True)
+    np.testing.assert_array_equal(decided < 0.05, full < 0.05)
+    with kernels.use("numpy"):
+        np.testing.assert_array_equal(mc.probabilities(mu, cov, env.clearance(mu)), full)
+
+
+def test_config_errors_name_the_field():
+    sq = "[[0, 0], [1, 0], [1, 1], [0, 1]]"
+    cases = [
+        ("robot.footprint=[[0, 0], [1, 1], [1, 0], [0, 1]]", "robot.footprint: footprint is "
+         "not a simple polygon"),
+        ("robot.footprint=[[0, 0], [1, 0]]", "robot.footprint: footprint needs at least 3"),
+        ("robot.footprint=[[0, 0], [1, 0], [2, 0]]", "robot.footprint: footprint (has zero "
+         "area|is not a simple polygon)"),
+        ("robot.footprint=[[0, 0, 1], [1, 0, 1], [2, 1, 0]]", "robot.footprint: footprint "
+         "must be a list of"),
+        ("robot.heading=\"q\"", "robot.heading: unknown state 'q'"),
+        ("robot.heading=\"x\"", "robot.heading: 'x' is a position coordinate"),
+    ]
+    for override, msg in cases:
+        extra = [] if "footprint" in override else [f"robot.footprint={sq}"]
+        with pytest.raises(ConfigError, match=msg):
+            load_problem(CAR4, [override, *extra])
+    with pytest.raises(ConfigError, match="robot: give one of radius .* and footprint"):
+        load_problem(CAR4, [f"robot.footprint={sq}", "robot.radius=0.2"])
+    with pytest.raises(ConfigError, match="robot.heading: only with robot.footprint"):
+        load_problem(CAR4, ["robot.heading=\"th\""])
+    with pytest.raises(ConfigError, match="robot.heading: the model has no angle"):
+        load_problem(ENV1, [f"robot.footprint={sq}"])
+    with pytest.raises(ConfigError, match="start.state: pose .* footprint overlaps"):
+        load_problem(CAR4, ["robot.footprint=[[-2, -0.5], [2, -0.5], [2, 0.5], [-2, 0.5]]"])
+    # a named heading: the same as the first angle
+    p1, _ = load_problem(CAR4, [f"robot.footprint={sq}", "robot.heading=\"th\""])
+    p2, _ = load_problem(CAR4, [f"robot.footprint={sq}"])
+    assert p1.environment.footprint.heading == p2.environment.footprint.heading == 2
+    assert collision_coords(p1.model, p1.environment) == [0, 1, 2]
+
+
+def test_propagation_gives_the_chance_evaluator_the_heading():
+    """The batched recursion's (x, y, heading) marginal and probabilities equal the
+    per-pair reference loop's."""
+    problem, method = load_problem(CAR4, [f"robot.footprint={RECT}",
+                                          "chance.samples=300"])
+    res = plan(problem, method, seed=0, max_samples=20)
+    pl = res.planner_obj
+    assert pl.prop.marg == [0, 1, 2]
+    edges = [e.data for e in pl.graph.edges[:12]]
+    P0 = np.repeat(problem.P0[None], len(edges), axis=0)
+    Pt0 = np.repeat(problem.Pt0[None], len(edges), axis=0)
+    out = propagate_batch(pl.prop, P0, Pt0, edges)
+    for i, e in enumerate(edges):
+        ref = pl.prop.reference(problem.P0, problem.Pt0, e)
+        np.testing.assert_allclose(out.P[i], ref.P[-1], rtol=1e-9, atol=1e-12)
+        assert out.ok[i] == (ref.probs.max() < problem.delta)
+
+
+def test_car_plan_keeps_its_footprint_clear_along_the_nominal():
+    small = [[-0.6, -0.3], [0.6, -0.3], [0.6, 0.3], [-0.6, 0.3]]
+    problem, method = load_problem(CAR4, [f"robot.footprint={small}"])
+    res = plan(problem, method, seed=0)
+    assert res
+    ws = problem.environment.workspace
+    fp = problem.environment.footprint
+    poses = res.path.states[:, [0, 1, 2]]
+    assert not brute(ws, fp, poses).any()
+    # the predicted probabilities are those of the footprint (a heading block is used)
+    assert res.path.max_collision_probability < problem.delta
+
+
+def test_simulate_with_the_robot_of_another_file(tmp_path, capsys):
+    from bbt.apps.cli import main
+
+    plan_file = tmp_path / "point.json"
+    assert main(["plan", str(CAR4), "--seed", "0", "--save", str(plan_file), "--quiet"]) == 0
+    robot = tmp_path / "car.toml"
+    robot.write_text("[robot]\nfootprint = [[-1.4, -0.7], [1.4, -0.7], [1.4, 0.7], "
+                     "[-1.4, 0.7]]\n")
+    capsys.readouterr()
+    code = main(["simulate", str(plan_file), "--runs", "200", "--robot-from", str(robot)])
+    out = capsys.readouterr().out
+    assert "robot from" in out and "polygon footprint of 4 vertices" in out
+    assert "the plan was made for a point robot" in out
+    main(["simulate", str(plan_file), "--runs", "200"])
+    point = capsys.readouterr().out
+    rate = [float(line.split("runs that ever collide ")[1].split()[0])
+            for line in (out, point) if "runs that ever collide" in line]
+    assert rate[0] > rate[1] and code in (0, 3)
