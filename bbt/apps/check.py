@@ -36,6 +36,7 @@ with where each came from.  Exit code of the command: 0 when nothing blocks, 2 o
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,8 @@ import numpy as np
 import shapely
 from scipy import ndimage
 from scipy.special import ndtri
+
+from bbt.engine.footprint import collision_coords, describe
 
 __all__ = ["Finding", "CheckReport", "effective_settings", "steady_state_covariance",
            "estimation_sequence", "grid_widest_path", "probe", "check_file", "format_report",
@@ -454,10 +457,13 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
     z = float(ndtri(1.0 - delta))
     chance = method.make_chance(problem)
     x0p, gp = problem.x0[pos], problem.goal.state[pos]
+    # a robot with a footprint: the chance constraint's marginal has the heading too
+    marg = collision_coords(model, env)
 
     # -- start belief against the chance constraint ------------------------------------
     c0 = float(env.clearance(x0p[None])[0])
-    p0 = float(chance.probabilities(x0p[None], problem.P0[ix][None], np.array([c0]))[0])
+    p0 = float(chance.probabilities(problem.x0[marg][None], problem.P0[np.ix_(marg, marg)][None],
+                                    np.array([c0]))[0])
     s0 = _std(problem.P0[ix])
     if p0 >= delta:
         add(Finding("block", "start_chance", f"the start belief collides with probability "
@@ -466,6 +472,17 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
     else:
         add(Finding("ok", "start_chance", f"start belief collision probability {p0:.3g} < "
                     f"delta {delta:g} (position std {s0:.3g})"))
+
+    if getattr(env, "footprint", None) is not None:
+        # the probes below reason about positions: they check the reference point in the
+        # workspace, a necessary condition only (optimistic: they block nothing that the
+        # footprint could pass); the planner checks the footprint itself
+        add(Finding("ok", "footprint", f"robot: {describe(env.footprint)}; the probes below "
+                    "check its reference point in the workspace (necessary, not sufficient)"))
+        problem = dataclasses.replace(problem, environment=env.workspace)
+        env = env.workspace
+        chance = method.make_chance(problem)
+        c0 = float(env.clearance(x0p[None])[0])
 
     # -- start and goal positions (the Problem refused the opposite already) ------------
     for code, name, p in (("start_position", "start", x0p), ("goal_position", "goal", gp)):
