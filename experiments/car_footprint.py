@@ -115,9 +115,10 @@ def _figures(seed, plans, car, runs, out, np) -> None:
         draw_plan(ax, path, (0, 1), footprint=fp)
         ax.plot(*car.x0[:2], "s", color="#1f77b4", ms=7, zorder=7)
         ax.plot(*car.goal.state[:2], "*", color="#ff7f0e", ms=11, zorder=7)
-        ax.set_title(f"seed {seed}, {title}: the car collides at a per-step rate up to "
-                     f"{sim.collision_rate_max_step:.3f} (delta {car.delta:g}); runs that ever "
-                     f"collide {sim.collision_rate_any:.3f}", fontsize=8)
+        ax.set_title(f"seed {seed}, {title}, executed by the car ({runs} runs):\n"
+                     f"per-step collision rate up to {sim.collision_rate_max_step:.3f} "
+                     f"(delta {car.delta:g}); runs that ever collide "
+                     f"{sim.collision_rate_any:.3f}", fontsize=8)
         ax.legend(loc="upper right", fontsize=6)
         t = np.concatenate([[0.0], np.cumsum(path.dts)])
         ax2.plot(t, sim.collision_rate_per_step, lw=1.2, label=f"car along the plan {title}")

@@ -5,7 +5,9 @@ draws, in columns, capped in size.
 
 * ``environment``: ``bounds``, ``obstacles`` (each ``{"exterior": [[x, y], ...], "holes":
   [...]}``), ``regions`` (``polygon`` coordinates and ``noise_std``), ``default_noise_std``,
-  ``goal_region`` (polygon coordinates or None); ``start``, ``goal`` (positions), ``delta``;
+  ``goal_region`` (polygon coordinates or None), for a robot with a footprint the workspace
+  map and ``footprint`` (``vertices`` in the body frame, ``heading`` state index); ``start``,
+  ``goal`` (positions), ``delta``;
 * ``vertices``: ``xy`` (positions, every vertex) and ``step`` (index of the progress mark at
   which the vertex exists first, see ``marks``);
 * ``edges``: ``id``, ``source``, ``target``, ``step`` and ``points`` (at most
@@ -62,13 +64,20 @@ def _polygon(poly) -> dict:
 def _environment(pl) -> dict:
     env = pl.env
     goal = pl.problem.goal
-    return {
+    footprint = getattr(env, "footprint", None)
+    if footprint is not None:          # the workspace map, and the body-frame polygon
+        env = env.workspace
+    doc = {
         "bounds": np.asarray(env.bounds, dtype=float).tolist(),
         "obstacles": [_polygon(o) for o in env.obstacles],
         "regions": [{"polygon": _polygon(g), "noise_std": float(s)} for g, s in env.regions],
         "default_noise_std": float(env.default_noise_std),
         "goal_region": None if goal.region is None else _polygon(goal.region),
     }
+    if footprint is not None:
+        doc["footprint"] = {"vertices": footprint.vertices.tolist(),
+                            "heading": footprint.heading}
+    return doc
 
 
 def _stride_pick(candidates: np.ndarray, k: int) -> np.ndarray:
