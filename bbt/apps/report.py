@@ -81,6 +81,8 @@ def _env_from_problem(problem) -> dict:
     from bbt.engine.export import _polygon
 
     env = problem.environment
+    if getattr(env, "footprint", None) is not None:
+        env = env.workspace            # the map, not its circumscribed-disc space
     return {
         "bounds": np.asarray(env.bounds, dtype=float).tolist(),
         "obstacles": [_polygon(o) for o in env.obstacles],

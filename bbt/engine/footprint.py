@@ -473,7 +473,6 @@ def swept_free(env: Environment, fp: Footprint, lines: list[np.ndarray]) -> np.n
         near = env.clearance(p0[:, :2]) <= R + step + eps + 4 * env.tolerance
         k, p0, p1, eps = k[near], p0[near], p1[near], eps[near]
         if k.size:
-            # a turn the longer way round would not be the constant-rate turn assumed here
             ends = np.concatenate([fp.place(p0), fp.place(p1)], axis=1)     # (M, 2V, 2)
             (x0, x1), (y0, y1) = env.bounds.tolist()
             ex, ey = ends[:, :, 0], ends[:, :, 1]
