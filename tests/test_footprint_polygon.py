@@ -99,6 +99,16 @@ def test_swept_check_is_conservative_and_exact_for_a_translation():
     assert env.paths_free([line]).tolist() == [True]
     # a 0.2 lateral offset clips the gap's edge: blocked
     assert env.paths_free([line + [0, 0.2, 0]]).tolist() == [False]
+    # two placements either side of the wall, both free: the sweep between them is not
+    jump = np.array([[6.0, 2.0, 0.0], [11.0, 2.0, 0.0]])
+    assert not brute(ws, fp, jump).any()
+    assert env.paths_free([jump]).tolist() == [False]
+    # a turn on the spot next to the wall: free at both ends, the corners sweep into it
+    # (the corner (1, -0.5) reaches x + 1 at headings 0 and 2 atan(0.5), x + 1.118 between)
+    turn = np.array([[6.95, 2.0, 0.0], [6.95, 2.0, 2 * math.atan(0.5)]])
+    assert not brute(ws, fp, turn).any()
+    mid = np.array([[6.95, 2.0, math.atan(0.5)]])
+    assert brute(ws, fp, mid).all() and env.paths_free([turn]).tolist() == [False]
     # random polylines: whatever the swept check accepts has every densely interpolated
     # placement free (reference on the segment, heading turning the shorter way)
     rng = np.random.default_rng(2)
@@ -239,8 +249,11 @@ def test_car_plan_keeps_its_footprint_clear_along_the_nominal():
     fp = problem.environment.footprint
     poses = res.path.states[:, [0, 1, 2]]
     assert not brute(ws, fp, poses).any()
-    # the predicted probabilities are those of the footprint (a heading block is used)
     assert res.path.max_collision_probability < problem.delta
+    # the exported map is the workspace, with the body-frame polygon
+    env_doc = res.to_dict(tree=True)["tree"]["environment"]
+    assert env_doc["bounds"] == ws.bounds.tolist()
+    assert env_doc["footprint"]["vertices"] == fp.vertices.tolist()
 
 
 def test_simulate_with_the_robot_of_another_file(tmp_path, capsys):

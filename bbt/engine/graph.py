@@ -48,7 +48,9 @@ class Sampler:
     """SampleFree: uniform in the sampling box, rejecting positions in collision.
 
     Its random stream depends only on the seed, so every planner given the same seed sees
-    the same sequence of samples.
+    the same sequence of samples.  ``position`` lists the state indices the collision test
+    takes: the position, and for a robot with a footprint the heading
+    (:func:`bbt.engine.footprint.collision_coords`).
     """
 
     def __init__(self, low, high, environment, position, seed: int = 0, max_tries: int = 10_000):
