@@ -6,8 +6,9 @@ draws, in columns, capped in size.
 * ``environment``: ``bounds``, ``obstacles`` (each ``{"exterior": [[x, y], ...], "holes":
   [...]}``), ``regions`` (``polygon`` coordinates and ``noise_std``), ``default_noise_std``,
   ``goal_region`` (polygon coordinates or None), ``sensor`` (None for ``gps_regions``, else
-  ``type``, ``landmarks`` positions or None, ``max_range`` or None); ``start``, ``goal``
-  (positions), ``delta``;
+  ``type``, ``landmarks`` positions or None, ``max_range`` or None), for a robot with a
+  footprint the workspace map and ``footprint`` (``vertices`` in the body frame,
+  ``heading`` state index); ``start``, ``goal`` (positions), ``delta``;
 * ``vertices``: ``xy`` (positions, every vertex) and ``step`` (index of the progress mark at
   which the vertex exists first, see ``marks``);
 * ``edges``: ``id``, ``source``, ``target``, ``step`` and ``points`` (at most
@@ -64,7 +65,10 @@ def _polygon(poly) -> dict:
 def _environment(pl) -> dict:
     env = pl.env
     goal = pl.problem.goal
-    return {
+    footprint = getattr(env, "footprint", None)
+    if footprint is not None:          # the workspace map, and the body-frame polygon
+        env = env.workspace
+    doc = {
         "bounds": np.asarray(env.bounds, dtype=float).tolist(),
         "obstacles": [_polygon(o) for o in env.obstacles],
         "regions": [{"polygon": _polygon(g), "noise_std": float(s)} for g, s in env.regions],
@@ -72,6 +76,10 @@ def _environment(pl) -> dict:
         "goal_region": None if goal.region is None else _polygon(goal.region),
         "sensor": sensor_block(getattr(pl.problem, "sensor", None)),
     }
+    if footprint is not None:
+        doc["footprint"] = {"vertices": footprint.vertices.tolist(),
+                            "heading": footprint.heading}
+    return doc
 
 
 def sensor_block(sensor) -> dict | None:

@@ -28,6 +28,7 @@ import numpy as np
 
 from bbt.base.protocols import Capability
 from bbt.engine import instrument as _instr
+from bbt.engine.footprint import collision_coords
 from bbt.engine.nearest import NearestNeighbors
 from bbt.engine.propagation import EdgeData
 
@@ -59,6 +60,10 @@ class Sampler:
     samples draw from; when a refill finds none the sample is a uniform one.  Every draw
     comes from the seeded stream, so a seed still gives every planner the same sequence
     of samples.
+
+    ``position`` lists the state indices the collision test takes: the position, and for a
+    robot with a footprint the heading (:func:`bbt.engine.footprint.collision_coords`); the
+    bridge moves the position only.
     """
 
     def __init__(self, low, high, environment, position, seed: int = 0, max_tries: int = 10_000,
@@ -81,6 +86,10 @@ class Sampler:
         self.bridged = 0
         self.bridge_fallbacks = 0
         self._pool: list[np.ndarray] = []
+        # the bridge moves the position only (the first ``d`` collision coordinates, ``d`` the
+        # map's dimension); its tests use bare positions, which a map with a footprint
+        # answers for the circumscribed disc, so a free midpoint is free at any heading
+        self._bpos = self.pos[: np.asarray(environment.bounds).shape[0]]
         boxes = getattr(environment, "obstacle_boxes", None)
         self._boxes = None if boxes is None else np.asarray(boxes, dtype=float)
 
@@ -95,13 +104,13 @@ class Sampler:
         x = self.low + (self.high - self.low) * self.rng.random((k, self.low.shape[0]))
         boxes = self._boxes
         if boxes is None or len(boxes) == 0:
-            return x, x[:, self.pos]
+            return x, x[:, self._bpos]
         w = np.prod(boxes[:, 1] - boxes[:, 0], axis=1)
         if not w.sum() > 0:
-            return x, x[:, self.pos]
+            return x, x[:, self._bpos]
         pick = self.rng.choice(len(boxes), size=k, p=w / w.sum())
         a = boxes[pick, 0] + (boxes[pick, 1] - boxes[pick, 0]) * self.rng.random(
-            (k, len(self.pos)))
+            (k, len(self._bpos)))
         return x, a
 
     def _bridge(self) -> np.ndarray | None:
@@ -119,14 +128,14 @@ class Sampler:
             m = 0.5 * (a + b)
             self.drawn += k
             blo, bhi = self.env.bounds[:, 0], self.env.bounds[:, 1]
-            lo, hi = self.low[self.pos], self.high[self.pos]
+            lo, hi = self.low[self._bpos], self.high[self._bpos]
             hit = self.env.in_collision(np.concatenate([a, b, m])).reshape(3, k)
             inside = np.all((a >= blo) & (a <= bhi), axis=1) & np.all(
                 (b >= blo) & (b <= bhi), axis=1)
             ok = hit[0] & hit[1] & inside & ~hit[2] & np.all((m >= lo) & (m <= hi), axis=1)
             for i in np.flatnonzero(ok)[::-1].tolist():
                 out = x[i]
-                out[self.pos] = m[i]
+                out[self._bpos] = m[i]
                 self._pool.append(out)
         if not self._pool:
             self.bridge_fallbacks += 1
@@ -172,6 +181,9 @@ class Graph:
         self.model = model
         self.sampler = sampler
         self.pos = list(model.position)
+        # what ObstacleFree and the chance constraint see: the position, and the heading
+        # of a robot with a footprint (bbt.engine.footprint)
+        self.marg = collision_coords(model, environment)
         self.gamma = float(gamma)
         self.max_radius = float(max_radius)
         self.max_neighbors = None if max_neighbors is None else int(max_neighbors)
@@ -229,7 +241,7 @@ class Graph:
             idx.append(i)
         if not edges:
             return out
-        pos = [np.ascontiguousarray(e.states[:, self.pos]) for e in edges]
+        pos = [np.ascontiguousarray(e.states[:, self.marg]) for e in edges]
         free = self.env.paths_free(pos)
         blocked = int(np.count_nonzero(~free))
         if blocked:
@@ -238,6 +250,8 @@ class Graph:
         if not keep:
             return out
         P = np.concatenate([pos[k] for k in keep])
+        if P.shape[1] != len(self.pos):
+            P = np.ascontiguousarray(P[:, :len(self.pos)])
         splits = np.cumsum([pos[k].shape[0] for k in keep])[:-1]
         clear = np.split(self.env.clearance(P), splits)
         sensed = None

@@ -132,7 +132,7 @@ class Propagator:
     """Batched belief propagation for one problem (model, controller R, chance constraint)."""
 
     def __init__(self, model, R: np.ndarray, chance, margin_sigma: float = 0.0,
-                 sensor=None) -> None:
+                 sensor=None, marg=None) -> None:
         from bbt.engine.sensing import is_environment_sensor
 
         if not (margin_sigma >= 0 and np.isfinite(margin_sigma)):
@@ -143,6 +143,12 @@ class Propagator:
         self.dtR = model.dt * self.R        # the feedback-cost weight, see module docstring
         self.chance = chance
         self.pos = list(model.position)
+        #: the state indices of the chance constraint's marginal: the position, then (for a
+        #: robot with a footprint) the heading; the sensing-margin rule uses ``pos`` only
+        self.marg = list(model.position) if marg is None else [int(i) for i in marg]
+        if self.marg[:len(self.pos)] != self.pos:
+            raise ValueError(f"marg must start with the position indices {self.pos}, "
+                             f"got {self.marg}")
         self.GG = model.G @ model.G.T
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
@@ -277,7 +283,8 @@ def propagate_batch(
         uniq[j] = e
     U = len(uniq)
     noise_var = np.zeros((U, Tmax + 1))
-    pos = np.zeros((U, Tmax + 1, 2))
+    nm = len(prop.marg)
+    pos = np.zeros((U, Tmax + 1, nm))
     clear = np.full((U, Tmax + 1), np.inf)
     margin = prop.margin_sigma > 0 and all(e.depth is not None for e in uniq)
     if margin:
@@ -332,26 +339,28 @@ def propagate_batch(
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
     compiled = None
+    plain = len(prop.pos) == 2 and prop.marg == prop.pos    # the kernels' position block
     if ekf:
         pass                    # the EKF recursion runs in the NumPy loop below
-    elif not tv and c_is_identity and len(prop.pos) == 2:
+    elif not tv and c_is_identity and plain:
         compiled = _kernels.propagate_time_invariant(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
             A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
-    elif tv and c_is_identity and len(prop.pos) == 2:
+    elif tv and c_is_identity and plain:
         compiled = _kernels.propagate_time_varying(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK,
             eidx=eidx)
     ix = np.ix_(prop.pos, prop.pos)
+    ixm = np.ix_(prop.marg, prop.marg)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
         steps = int(Ts_sorted.sum())
         Tmax_loop = 0
     else:
-        pcov = np.zeros((N, Tmax + 1, 2, 2))
+        pcov = np.zeros((N, Tmax + 1, nm, nm))
         fb_cost = np.zeros(N)
         steps = 0
         Tmax_loop = Tmax
@@ -406,7 +415,7 @@ def propagate_batch(
             Pt_new = _sym(Pm - LCPm)
         Pt[:a] = Pt_new
         Ph[:a] = _sym(AclPhAcl + LCPm)
-        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
+        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ixm)]
     if compiled is None:
         P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
@@ -487,7 +496,7 @@ def propagate_reference(
         Pt[k + 1] = (np.eye(n) - Lk @ C) @ Pm
         Ph[k + 1] = Acl @ Ph[k] @ Acl.T + Lk @ C @ Pm
         P[k + 1] = Ph[k + 1] + Pt[k + 1]
-    ix = np.ix_(prop.pos, prop.pos)
+    ix = np.ix_(prop.marg, prop.marg)
     probs = np.zeros(T + 1)
     if T > 0:
         probs[1:] = prop.chance.probabilities(

@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import beta, chi2
 
+from bbt.engine.footprint import collision_coords
 from bbt.engine.geometry import wrap_angle
 
 __all__ = ["SimulationResult", "simulate_plan", "clopper_pearson", "ALPHA"]
@@ -291,7 +292,8 @@ def _result(problem, path, traj, est_err, runs) -> SimulationResult:
     model, env = problem.model, problem.environment
     pos = list(model.position)
     xs = path.states
-    collided = env.in_collision(np.ascontiguousarray(traj[:, :, pos]))
+    # a robot with a footprint: each run's pose (position and heading) places it
+    collided = env.in_collision(np.ascontiguousarray(traj[:, :, collision_coords(model, env)]))
     err = _wrap_errors(model, traj - xs[None])
     emp = np.einsum("rki,rkj->kij", err - err.mean(0), err - err.mean(0)) / max(runs - 1, 1)
     ee = est_err - est_err.mean(0)
