@@ -118,6 +118,177 @@ def _pairs_below(g: int) -> tuple[np.ndarray, np.ndarray]:
     return jj, ii
 
 
+#: Members per block of a vertex index (one row of summaries per block).
+_BLOCK = 16
+
+
+def _summaries(cost: np.ndarray, P: np.ndarray, Pt: np.ndarray) -> np.ndarray:
+    """Per node: cost, max|diag P|, max|diag P~|, diag P, diag P~ (the columns
+    ``SUMMARY_*`` of :mod:`bbt.engine.kernels`), shape (len(cost), 3 + 2n)."""
+    dP = np.diagonal(P, axis1=1, axis2=2)
+    dT = np.diagonal(Pt, axis1=1, axis2=2)
+    n = dP.shape[1]
+    out = np.zeros((cost.shape[0], 3 + 2 * n))
+    out[:, _kernels.SUMMARY_COST] = cost
+    if cost.shape[0]:
+        out[:, _kernels.SUMMARY_SCALE_P] = np.abs(dP).max(axis=1)
+        out[:, _kernels.SUMMARY_SCALE_T] = np.abs(dT).max(axis=1)
+    out[:, _kernels.SUMMARY_DIAG:_kernels.SUMMARY_DIAG + n] = dP
+    out[:, _kernels.SUMMARY_DIAG + n:] = dT
+    return out
+
+
+def _kd_order(summ: np.ndarray) -> np.ndarray:
+    """An order of the rows of ``summ`` in which consecutive blocks of ``_BLOCK`` are the
+    leaves of a k-d tree: each split halves a group (at a multiple of ``_BLOCK``) along the
+    column with the widest spread (relative to the column's spread over all rows), so that
+    every block's summaries are tight in every column.  Deterministic (stable sorts)."""
+    m = summ.shape[0]
+    order = np.arange(m)
+    if m <= _BLOCK:
+        return order
+    cols = np.r_[_kernels.SUMMARY_COST, _kernels.SUMMARY_DIAG:summ.shape[1]]
+    X = summ[:, cols]
+    span = X.max(axis=0) - X.min(axis=0)
+    X = X / np.where(span > 0, span, 1.0)
+    stack = [(0, m)]
+    while stack:
+        lo, hi = stack.pop()
+        if hi - lo <= _BLOCK:
+            continue
+        idx = order[lo:hi]
+        Y = X[idx]
+        col = int(np.argmax(Y.max(axis=0) - Y.min(axis=0)))
+        order[lo:hi] = idx[np.argsort(Y[:, col], kind="stable")]
+        mid = lo + (-(-(hi - lo) // 2 // _BLOCK)) * _BLOCK
+        if mid >= hi:
+            mid = lo + _BLOCK
+        stack.append((mid, hi))
+        stack.append((lo, mid))
+    return order
+
+
+class _Arena:
+    """The per-vertex indexes of a :class:`BeliefTree`, all in one set of arrays that the
+    compiled AppendBelief pass reads in place.
+
+    Vertex ``v`` owns the region ``[off, off + cap)`` (``off`` and ``cap`` multiples of
+    ``_BLOCK``), whose first ``n`` rows hold node ids with copies of their cost, ``P`` and
+    ``P~`` (contiguous, so that a scan reads memory in order), and the block summaries
+    ``bmin`` / ``bmax``: row ``j`` is the smallest and the largest of each summary column
+    (:func:`_summaries`) over the rows ``[j B, (j + 1) B)``.  A region is built sorted by
+    cost and appended to unsorted; pruned nodes stay in it (the pass reads the alive
+    flags), so the summaries bound a superset of the alive members and every skip stays
+    exact.  A region is rebuilt (alive ids only, sorted) when it is loose -- as many dead
+    or unsorted rows as sorted alive ones -- or full; the arena is repacked when half of it
+    is abandoned regions.
+    """
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.cap = self.end = self.garbage = 0
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.cost = np.zeros(0)
+        self.P = np.zeros((0, n, n))
+        self.Pt = np.zeros((0, n, n))
+        self.bmin = np.zeros((0, 3 + 2 * n))
+        self.bmax = np.zeros((0, 3 + 2 * n))
+        #: vertex -> [off, cap, used rows, sorted rows, dead rows]
+        self.regions: dict[int, list[int]] = {}
+
+    def _resize(self, cap: int) -> None:
+        """New arrays of ``cap`` rows with every region packed from 0, in order."""
+        old = (self.ids, self.cost, self.P, self.Pt)
+        oldb = (self.bmin, self.bmax)
+        self.ids = np.zeros(cap, dtype=np.int64)
+        self.cost = np.zeros(cap)
+        self.P = np.zeros((cap, self.n, self.n))
+        self.Pt = np.zeros((cap, self.n, self.n))
+        self.bmin = np.zeros((cap // _BLOCK, oldb[0].shape[1]))
+        self.bmax = np.zeros((cap // _BLOCK, oldb[0].shape[1]))
+        end = 0
+        for reg in self.regions.values():
+            off, rcap, used = reg[0], reg[1], reg[2]
+            for new, src in zip((self.ids, self.cost, self.P, self.Pt), old, strict=True):
+                new[end:end + used] = src[off:off + used]
+            nb = -(-used // _BLOCK)
+            for new, src in zip((self.bmin, self.bmax), oldb, strict=True):
+                new[end // _BLOCK:end // _BLOCK + nb] = src[off // _BLOCK:off // _BLOCK + nb]
+            reg[0] = end
+            end += rcap
+        self.cap, self.end, self.garbage = cap, end, 0
+
+    def _alloc(self, rows: int) -> int:
+        if self.end + rows > self.cap:
+            live = self.end - self.garbage
+            self._resize(max(2 * _BLOCK, 2 * (live + rows)) // _BLOCK * _BLOCK + _BLOCK)
+        off = self.end
+        self.end += rows
+        return off
+
+    def _summarize(self, off: int, first: int, last: int) -> None:
+        """Block summaries of the rows ``[first, last)`` of the region at ``off`` (from the
+        block holding row ``first``)."""
+        lo = off + first // _BLOCK * _BLOCK
+        hi = off + last
+        if hi <= lo:
+            return
+        summ = _summaries(self.cost[lo:hi], self.P[lo:hi], self.Pt[lo:hi])
+        starts = np.arange(0, hi - lo, _BLOCK)
+        b0 = lo // _BLOCK
+        self.bmin[b0:b0 + starts.size] = np.minimum.reduceat(summ, starts, axis=0)
+        self.bmax[b0:b0 + starts.size] = np.maximum.reduceat(summ, starts, axis=0)
+
+    def build(self, vertex: int, ids: np.ndarray, tree: BeliefTree) -> list[int]:
+        """(Re)build ``vertex``'s region from the nodes ``ids``, sorted by cost."""
+        old = self.regions.pop(vertex, None)
+        if old is not None:
+            self.garbage += old[1]
+        ids = ids[_kd_order(_summaries(tree._C[ids], tree._Pa[ids], tree._Pta[ids]))]
+        m = ids.size
+        rcap = max(2 * _BLOCK, -(-2 * m // _BLOCK) * _BLOCK)
+        off = self._alloc(rcap)
+        reg = [off, rcap, m, m, 0]
+        self.regions[vertex] = reg
+        self._write(reg, 0, ids, tree)
+        return reg
+
+    def _write(self, reg: list[int], at: int, ids: np.ndarray, tree: BeliefTree) -> None:
+        off = reg[0]
+        m = ids.size
+        self.ids[off + at:off + at + m] = ids
+        self.cost[off + at:off + at + m] = tree._C[ids]
+        self.P[off + at:off + at + m] = tree._Pa[ids]
+        self.Pt[off + at:off + at + m] = tree._Pta[ids]
+        self._summarize(off, at, at + m)
+
+    def region(self, vertex: int, tree: BeliefTree) -> list[int]:
+        """``vertex``'s region, rebuilt from its alive nodes when missing or loose."""
+        reg = self.regions.get(vertex)
+        if reg is None or 2 * reg[4] > reg[2] or reg[2] - reg[3] > max(reg[3], 4 * _BLOCK):
+            ids = np.array(tree.at_vertex.get(vertex, ()), dtype=np.int64)
+            reg = self.build(vertex, ids, tree)
+        return reg
+
+    def extend(self, vertex: int, ids: np.ndarray, tree: BeliefTree) -> None:
+        """Append the new nodes ``ids`` to ``vertex``'s region (rebuilt when full)."""
+        reg = self.regions.get(vertex)
+        if reg is None:
+            return
+        if reg[2] + ids.size > reg[1]:
+            self.build(vertex, np.array(tree.at_vertex.get(vertex, ()), dtype=np.int64), tree)
+            return
+        at = reg[2]
+        reg[2] += ids.size
+        self._write(reg, at, ids, tree)
+
+    def drop(self, vertex: int) -> None:
+        """Forget ``vertex``'s region (a change the index did not see: rebuilt on use)."""
+        old = self.regions.pop(vertex, None)
+        if old is not None:
+            self.garbage += old[1]
+
+
 @dataclass(eq=False)
 class BeliefNode:
     """One node of the belief tree.
@@ -148,7 +319,7 @@ class BeliefTree:
     """
 
     def __init__(self, epsilon: float = 0.0, tol: float = 1e-10, order: str = "partial",
-                 rel: float = 0.0) -> None:
+                 rel: float = 0.0, index: bool = True) -> None:
         if epsilon < 0 or not np.isfinite(epsilon):
             raise ValueError(f"epsilon must be a finite number >= 0, got {epsilon}")
         if rel < 0 or not np.isfinite(rel):
@@ -167,21 +338,58 @@ class BeliefTree:
         self._C = np.empty(0)
         self._Pa = np.empty((0, 0, 0))
         self._Pta = np.empty((0, 0, 0))
+        # alive flags and child lists (first child, next sibling) by node id, for the
+        # compiled AppendBelief pass, and that pass's work buffers
+        self._alive = np.zeros(0, dtype=np.bool_)
+        self._first_child = np.zeros(0, dtype=np.int64)
+        self._next_sib = np.zeros(0, dtype=np.int64)
+        self._buf = np.zeros(0, dtype=np.int64)
+        #: Use the per-vertex index and the compiled sequential pass (when the compiled
+        #: kernels are selected and ``order="partial"``); False: the plain all-pairs path.
+        self.index = bool(index)
+        self._arena: _Arena | None = None
+        #: work of the indexed pass (see :func:`bbt.engine.kernels.append_pass`): blocks
+        #: skipped, blocks scanned, pairs tested in searches for a dominating node that
+        #: found one / found none, pairs tested in searches for dominated nodes, and the
+        #: number of dominated candidates
+        self.index_counters = np.zeros(6, dtype=np.int64)
+
+    def _reserve(self, size: int, n: int) -> None:
+        """Room for node ids below ``size`` in the node arrays (grown by doubling)."""
+        old = self._C.shape[0]
+        if size <= old:
+            return
+        cap = max(64, 2 * old, size)
+        used = min(len(self.nodes), old)
+        C = np.empty(cap)
+        Pa = np.empty((cap, n, n))
+        Pta = np.empty((cap, n, n))
+        alive = np.zeros(cap, dtype=np.bool_)
+        first = np.full(cap, -1, dtype=np.int64)
+        nxt = np.full(cap, -1, dtype=np.int64)
+        if used:
+            C[:used], Pa[:used], Pta[:used] = self._C[:used], self._Pa[:used], self._Pta[:used]
+            alive[:used] = self._alive[:used]
+            first[:used] = self._first_child[:used]
+            nxt[:used] = self._next_sib[:used]
+        self._C, self._Pa, self._Pta = C, Pa, Pta
+        self._alive, self._first_child, self._next_sib = alive, first, nxt
+        self._buf = np.empty((3, cap), dtype=np.int64)
 
     def _store(self, node: BeliefNode) -> None:
         i = node.id
-        if i >= self._C.shape[0]:
-            cap = max(64, 2 * self._C.shape[0])
-            n = node.P.shape[0]
-            C = np.empty(cap)
-            Pa = np.empty((cap, n, n))
-            Pta = np.empty((cap, n, n))
-            if i:
-                C[:i], Pa[:i], Pta[:i] = self._C[:i], self._Pa[:i], self._Pta[:i]
-            self._C, self._Pa, self._Pta = C, Pa, Pta
+        self._reserve(i + 1, node.P.shape[0])
         self._C[i] = node.cost
         self._Pa[i] = node.P
         self._Pta[i] = node.Pt
+        self._alive[i] = True
+        self._first_child[i] = -1
+        self._next_sib[i] = -1
+        if node.parent >= 0:
+            self._next_sib[i] = self._first_child[node.parent]
+            self._first_child[node.parent] = i
+        if self._arena is not None:
+            self._arena.drop(node.vertex)
 
     def _members(self, vertex: int) -> np.ndarray:
         """Ids of the alive nodes at ``vertex`` as an array, cached until membership changes."""
@@ -236,6 +444,8 @@ class BeliefTree:
         Ps = np.asarray(Ps, dtype=float)
         Pts = np.asarray(Pts, dtype=float)
         max_probs = np.zeros(k) if max_probs is None else np.asarray(max_probs, dtype=float)
+        if k and self.index and self.order == "partial" and _kernels.append_pass_available():
+            return self._append_indexed(vertices, Ps, Pts, costs, parents, edges, max_probs)
         eps, tol = self.epsilon, self.tol
         # candidate vs the nodes at its vertex now
         members = [self._members(v) for v in vertices]
@@ -330,6 +540,75 @@ class BeliefTree:
             status[i] = ADDED
         return out, status
 
+    def _append_indexed(self, vertices, Ps, Pts, costs, parents, edges, max_probs):
+        """:meth:`append_batch` by the compiled sequential pass over per-vertex indexes
+        (:func:`bbt.engine.kernels.append_pass`): the same decisions, in the same order, as
+        the all-pairs path, with most pairs ruled out by block summaries (necessary
+        conditions of dominance) and the search for a dominating node stopped at the
+        first one."""
+        k = len(vertices)
+        n = Ps.shape[1]
+        n0 = len(self.nodes)
+        self._reserve(n0 + k, n)
+        if self._arena is None or self._arena.n != n:
+            self._arena = _Arena(n)
+        arena = self._arena
+        slot_of: dict[int, int] = {}
+        slot = np.fromiter((slot_of.setdefault(v, len(slot_of)) for v in vertices),
+                           dtype=np.int64, count=k)
+        regs = [arena.region(v, self) for v in slot_of]   # (may move other regions)
+        soff = np.array([r[0] for r in regs], dtype=np.int64)
+        scount = np.array([r[2] for r in regs], dtype=np.int64)
+        status = np.zeros(k, dtype=np.int8)
+        buf = self._buf
+        added, npruned = _kernels.append_pass(
+            slot, np.asarray(parents, dtype=np.int64).reshape(k), costs,
+            np.ascontiguousarray(Ps), np.ascontiguousarray(Pts), soff, scount, arena.ids,
+            arena.cost, arena.P, arena.Pt, arena.bmin, arena.bmax, _BLOCK, self._C,
+            self._Pa, self._Pta, self._alive, self._first_child, self._next_sib, n0,
+            self.epsilon, self.tol, max(self.tol, self.rel), status, buf[0], buf[1],
+            buf[2], self.index_counters)
+        # the Python side of the tree: node objects, child lists, per-vertex lists
+        nodes = self.nodes
+        out: list[BeliefNode | None] = [None] * k
+        new_at: dict[int, list[int]] = {}
+        for i in np.flatnonzero(status == ADDED).tolist():
+            v = vertices[i]
+            parent = int(parents[i])
+            node = BeliefNode(id=len(nodes), vertex=v, P=Ps[i], Pt=Pts[i],
+                              cost=float(costs[i]), parent=parent, edge=int(edges[i]),
+                              max_prob=float(max_probs[i]))
+            nodes.append(node)
+            self.at_vertex.setdefault(v, []).append(node.id)
+            nodes[parent].children.append(node.id)
+            out[i] = node
+            new_at.setdefault(v, []).append(node.id)
+        if len(nodes) != n0 + added:
+            raise RuntimeError("AppendBelief: the compiled pass and the tree disagree")
+        # the new nodes enter their vertices' regions (unsorted, at the end)
+        for v, got in new_at.items():
+            arena.extend(v, np.array(got, dtype=np.int64), self)
+        if npruned:
+            self.pruned += npruned
+            hit: set[int] = set()
+            for nid, when in zip(buf[0, :npruned].tolist(), buf[1, :npruned].tolist(),
+                                 strict=True):
+                node = nodes[nid]
+                node.alive = False
+                node.pruned_at = when
+                hit.add(node.vertex)
+                reg = arena.regions.get(node.vertex)
+                if reg is not None:
+                    reg[4] += 1
+            alive = self._alive
+            for v in hit:
+                lst = self.at_vertex[v]
+                lst[:] = [j for j in lst if alive[j]]
+                self._member_arrays.pop(v, None)
+        for v in new_at:
+            self._member_arrays.pop(v, None)
+        return out, status
+
     def prune(self, node_id: int) -> int:
         """Remove a node and all its descendants from the tree; returns how many."""
         count = 0
@@ -341,8 +620,11 @@ class BeliefTree:
                 continue
             node.alive = False
             node.pruned_at = len(self.nodes)
+            self._alive[nid] = False
             self.at_vertex[node.vertex].remove(nid)
             self._member_arrays.pop(node.vertex, None)
+            if self._arena is not None:
+                self._arena.drop(node.vertex)
             count += 1
             stack.extend(node.children)
         self.pruned += count

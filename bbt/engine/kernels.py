@@ -17,9 +17,9 @@ import os
 
 import numpy as np
 
-__all__ = ["ENABLED", "BACKENDS", "box_clearance", "mc_tail_counts", "pairwise_relations",
-           "polylines_hit_boxes", "propagate_time_invariant", "propagate_time_varying",
-           "selected", "use", "warm_up"]
+__all__ = ["ENABLED", "BACKENDS", "append_pass", "append_pass_available", "box_clearance",
+           "mc_tail_counts", "pairwise_relations", "polylines_hit_boxes",
+           "propagate_time_invariant", "propagate_time_varying", "selected", "use", "warm_up"]
 
 
 def _numba_wanted() -> bool:
@@ -401,12 +401,62 @@ def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled
 _shifted_pd_jit = _njit(_shifted_pd)
 
 
+def _relation(c, P, Pt, u, cb, Pb, Ptb, w, epsilon, tol, ctol, th, ou, DP, DT,
+              L):  # pragma: no cover - compiled
+    """``(b dominates a, a dominates b)`` for node ``a = u`` of ``(c, P, Pt)`` and node
+    ``b = w`` of ``(cb, Pb, Ptb)``, evaluating only the directions asked for (``th``: b
+    dominates a, ``ou``: a dominates b; the other comes back False): the cost test, the
+    diagonal test with the pair's slack, then the Loewner tests by Cholesky factorisations
+    of ``D + slack I`` and ``slack I - D`` (see :func:`_shifted_pd`).  Each direction is
+    decided independently of the other, so asking for one gives the same answer as asking
+    for both."""
+    n = P.shape[1]
+    if th:
+        th = cb[w] <= c[u] + tol * max(abs(c[u]), 1.0)
+    if ou:
+        ou = c[u] <= cb[w] + tol * max(abs(cb[w]), 1.0)
+    if not (th or ou):
+        return False, False
+    sa = 0.0
+    sb = 0.0
+    ta = 0.0
+    tb = 0.0
+    for a in range(n):
+        sa = max(sa, abs(P[u, a, a]))
+        sb = max(sb, abs(Pb[w, a, a]))
+        ta = max(ta, abs(Pt[u, a, a]))
+        tb = max(tb, abs(Ptb[w, a, a]))
+    sP = epsilon + ctol * max(max(sb, sa), 1e-300)
+    sT = epsilon + ctol * max(max(tb, ta), 1e-300)
+    for a in range(n):
+        dp = P[u, a, a] - Pb[w, a, a]
+        dt = Pt[u, a, a] - Ptb[w, a, a]
+        if not (dp >= -sP and dt >= -sT):
+            th = False
+        if not (dp <= sP and dt <= sT):
+            ou = False
+    if not (th or ou):
+        return False, False
+    for a in range(n):
+        for b in range(n):
+            DP[a, b] = P[u, a, b] - Pb[w, a, b]
+            DT[a, b] = Pt[u, a, b] - Ptb[w, a, b]
+    if th:
+        th = _shifted_pd_jit(DP, 1.0, sP, L) and _shifted_pd_jit(DT, 1.0, sT, L)
+    if ou:
+        ou = _shifted_pd_jit(DP, -1.0, sP, L) and _shifted_pd_jit(DT, -1.0, sT, L)
+    return th, ou
+
+
+_relation_jit = None if numba is None else numba.njit(inline="always")(_relation)
+
+
 def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # pragma: no cover
     """Compiled twin of :func:`bbt.engine.belief.pairwise_relations` for the pairs
     ``(a, b) = (node ia[p] of (c, P, Pt), node ib[p] of (cb, Pb, Ptb))``, indexed so that
     nothing is gathered: the same cost, diagonal and slack tests; the Loewner tests
     ``lambda_min(D) >= -slack`` and ``lambda_max(D) <= slack`` by Cholesky factorisations of
-    ``D + slack I`` and ``slack I - D`` (see :func:`_shifted_pd`) instead of eigenvalues."""
+    ``D + slack I`` and ``slack I - D`` (see :func:`_relation`) instead of eigenvalues."""
     K = ia.shape[0]
     n = P.shape[1]
     theirs = np.zeros(K, dtype=np.bool_)
@@ -415,46 +465,248 @@ def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # p
     DT = np.empty((n, n))
     L = np.empty((n, n))
     for p in range(K):
-        u = ia[p]
-        w = ib[p]
-        th = cb[w] <= c[u] + tol * max(abs(c[u]), 1.0)
-        ou = c[u] <= cb[w] + tol * max(abs(cb[w]), 1.0)
-        if not (th or ou):
-            continue
-        sa = 0.0
-        sb = 0.0
-        ta = 0.0
-        tb = 0.0
-        for a in range(n):
-            sa = max(sa, abs(P[u, a, a]))
-            sb = max(sb, abs(Pb[w, a, a]))
-            ta = max(ta, abs(Pt[u, a, a]))
-            tb = max(tb, abs(Ptb[w, a, a]))
-        sP = epsilon + ctol * max(max(sb, sa), 1e-300)
-        sT = epsilon + ctol * max(max(tb, ta), 1e-300)
-        for a in range(n):
-            dp = P[u, a, a] - Pb[w, a, a]
-            dt = Pt[u, a, a] - Ptb[w, a, a]
-            if not (dp >= -sP and dt >= -sT):
-                th = False
-            if not (dp <= sP and dt <= sT):
-                ou = False
-        if not (th or ou):
-            continue
-        for a in range(n):
-            for b in range(n):
-                DP[a, b] = P[u, a, b] - Pb[w, a, b]
-                DT[a, b] = Pt[u, a, b] - Ptb[w, a, b]
-        if th:
-            th = _shifted_pd_jit(DP, 1.0, sP, L) and _shifted_pd_jit(DT, 1.0, sT, L)
-        if ou:
-            ou = _shifted_pd_jit(DP, -1.0, sP, L) and _shifted_pd_jit(DT, -1.0, sT, L)
+        th, ou = _relation_jit(c, P, Pt, ia[p], cb, Pb, Ptb, ib[p], epsilon, tol, ctol,
+                               True, True, DP, DT, L)
         theirs[p] = th
         ours[p] = ou
     return theirs, ours
 
 
 _pairwise_relations_jit = _njit(_pairwise_relations)
+
+
+#: Columns of the per-block summaries of :func:`append_pass` (then ``n`` diagonal entries of
+#: ``P`` and ``n`` of ``P~``): the block's smallest and largest cost, largest
+#: ``max|diag P|`` and ``max|diag P~|`` (the scales of the pair slack).
+SUMMARY_COST, SUMMARY_SCALE_P, SUMMARY_SCALE_T, SUMMARY_DIAG = 0, 1, 2, 3
+
+
+def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, Pu, Ptu, u, n, epsilon, tol, ctol,
+                    th):  # pragma: no cover - compiled
+    """Whether block ``blk`` can hold a member ``w`` with ``th`` (w dominates u) or
+    ``not th`` (u dominates w) by the tests of :func:`_relation`, from the block's
+    summaries alone.  Each bound is the test evaluated at the block's extreme values with
+    the same floating-point operations, which are monotone, so ``False`` is exact: every
+    member of the block fails the cost or a diagonal test.  ``Rc`` is the candidate's cost
+    bound ``cu + tol max(|cu|, 1)``."""
+    if th:
+        if bmin[blk, SUMMARY_COST] > Rc:
+            return False
+    else:
+        lo = bmin[blk, SUMMARY_COST]
+        hi = bmax[blk, SUMMARY_COST]
+        if cu > hi + tol * max(max(abs(hi), abs(lo)), 1.0):
+            return False
+    # the largest slack of any pair (u, w in the block)
+    sP = epsilon + ctol * max(max(bmax[blk, SUMMARY_SCALE_P], sa), 1e-300)
+    sT = epsilon + ctol * max(max(bmax[blk, SUMMARY_SCALE_T], ta), 1e-300)
+    for a in range(n):
+        if th:
+            # w dominates u needs P_u[a,a] - P_w[a,a] >= -slack for some w
+            if Pu[u, a, a] - bmin[blk, SUMMARY_DIAG + a] < -sP:
+                return False
+            if Ptu[u, a, a] - bmin[blk, SUMMARY_DIAG + n + a] < -sT:
+                return False
+        else:
+            if Pu[u, a, a] - bmax[blk, SUMMARY_DIAG + a] > sP:
+                return False
+            if Ptu[u, a, a] - bmax[blk, SUMMARY_DIAG + n + a] > sT:
+                return False
+    return True
+
+
+_block_may_hold_jit = None if numba is None else numba.njit(inline="always")(_block_may_hold)
+
+
+def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmin, bmax, B,
+                 C, Pa, Pta, alive, first_child, next_sib, n0, epsilon, tol, ctol, status,
+                 pruned, pruned_when, stack, counters):  # pragma: no cover - compiled
+    """AppendBelief's sequential pass over the candidates ``i`` (cost ``c[i]``, ``P[i]``,
+    ``Pt[i]``, parent node ``parents[i]``) in order, exactly as
+    :meth:`bbt.engine.belief.BeliefTree.append_batch` decides it, with each vertex's alive
+    set scanned through its index instead of tested pair by pair.
+
+    The vertex of candidate ``i`` is ``slot[i]``; the nodes at slot ``s`` when the batch
+    starts are the rows ``q`` in ``[soff[s], soff[s] + scount[s])`` of the index arrays:
+    node ``ids[q]`` (it may be dead: ``alive`` decides) with copies of its cost
+    ``acost[q]``, ``aP[q]`` and ``aPt[q]``; ``soff[s]`` is a multiple of ``B`` and row
+    ``q // B`` of ``bmin`` / ``bmax`` summarises the block of ``B`` rows holding ``q``
+    (columns ``SUMMARY_*``).  A block whose summaries rule out every member is skipped
+    (:func:`_block_may_hold`); the other members are tested by :func:`_relation`.
+    Candidates added earlier in the batch are tested one by one.
+
+    The search for a node that dominates the candidate stops at the first one; the nodes
+    it dominates are pruned with their descendants (``first_child`` / ``next_sib``: the
+    tree's child lists), their ids written to ``pruned`` and the number of nodes created
+    at that moment to ``pruned_when``.  An added candidate becomes node ``n0 + j`` (the
+    ``j``-th added): its cost, ``P``, ``P~``, ``alive`` flag and child link are written to
+    the node arrays.  ``status[i]``: 0 skipped (dead parent), 1 dominated, 2 added.
+    Returns ``(added, pruned)``.  ``counters`` accumulates: blocks skipped, blocks
+    scanned, pairs tested in searches that found a dominating node, pairs tested in
+    searches that found none, pairs tested in the searches for dominated nodes, and the
+    number of dominated candidates."""
+    k = c.shape[0]
+    n = P.shape[1]
+    nslot = soff.shape[0]
+    DP = np.empty((n, n))
+    DT = np.empty((n, n))
+    L = np.empty((n, n))
+    # candidates added in this batch, per slot, as linked lists of node ids
+    head = np.full(nslot, -1, dtype=np.int64)
+    nxt = np.full(k, -1, dtype=np.int64)
+    added = 0
+    npruned = 0
+    skipped = scanned = found_pairs = free_pairs = prune_pairs = n_dominated = 0
+    for i in range(k):
+        par = parents[i]
+        if not alive[par]:
+            status[i] = 0
+            continue
+        s = slot[i]
+        cu = c[i]
+        Rc = cu + tol * max(abs(cu), 1.0)
+        sa = 0.0
+        ta = 0.0
+        for a in range(n):
+            sa = max(sa, abs(P[i, a, a]))
+            ta = max(ta, abs(Pt[i, a, a]))
+        m0 = soff[s]
+        m1 = m0 + scount[s]
+        b0 = m0 // B
+        b1 = (m1 + B - 1) // B
+        # 1. is the candidate dominated by an alive node at its vertex?
+        dominated = False
+        tested = 0
+        for blk in range(b0, b1):
+            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, P, Pt, i, n,
+                                       epsilon, tol, ctol, True):
+                skipped += 1
+                continue
+            scanned += 1
+            lo = blk * B
+            for q in range(lo, min(lo + B, m1)):
+                if alive[ids[q]]:
+                    tested += 1
+                    th, ou = _relation_jit(c, P, Pt, i, acost, aP, aPt, q, epsilon, tol,
+                                           ctol, True, False, DP, DT, L)
+                    if th:
+                        dominated = True
+                        break
+            if dominated:
+                break
+        if not dominated:
+            j = head[s]
+            while j >= 0:
+                w = n0 + j
+                if alive[w]:
+                    tested += 1
+                    th, ou = _relation_jit(c, P, Pt, i, C, Pa, Pta, w, epsilon, tol, ctol,
+                                           True, False, DP, DT, L)
+                    if th:
+                        dominated = True
+                        break
+                j = nxt[j]
+        if dominated:
+            status[i] = 1
+            found_pairs += tested
+            n_dominated += 1
+            continue
+        free_pairs += tested
+        # 2. prune every alive node at the vertex that the candidate dominates
+        when = n0 + added
+        for blk in range(b0, b1):
+            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, P, Pt, i, n,
+                                       epsilon, tol, ctol, False):
+                skipped += 1
+                continue
+            scanned += 1
+            lo = blk * B
+            for q in range(lo, min(lo + B, m1)):
+                w = ids[q]
+                if alive[w]:
+                    prune_pairs += 1
+                    th, ou = _relation_jit(c, P, Pt, i, acost, aP, aPt, q, epsilon, tol,
+                                           ctol, False, True, DP, DT, L)
+                    if ou:
+                        npruned = _prune_jit(w, alive, first_child, next_sib, stack,
+                                             pruned, pruned_when, npruned, when)
+        j = head[s]
+        while j >= 0:
+            w = n0 + j
+            if alive[w]:
+                prune_pairs += 1
+                th, ou = _relation_jit(c, P, Pt, i, C, Pa, Pta, w, epsilon, tol, ctol,
+                                       False, True, DP, DT, L)
+                if ou:
+                    npruned = _prune_jit(w, alive, first_child, next_sib, stack, pruned,
+                                         pruned_when, npruned, when)
+            j = nxt[j]
+        if not alive[par]:
+            # it dominated one of its own ancestors and pruned the branch it hangs from
+            status[i] = 1
+            continue
+        # 3. add it
+        w = n0 + added
+        C[w] = cu
+        for a in range(n):
+            for b in range(n):
+                Pa[w, a, b] = P[i, a, b]
+                Pta[w, a, b] = Pt[i, a, b]
+        alive[w] = True
+        first_child[w] = -1
+        next_sib[w] = first_child[par]
+        first_child[par] = w
+        nxt[added] = head[s]
+        head[s] = added
+        added += 1
+        status[i] = 2
+    counters[0] += skipped
+    counters[1] += scanned
+    counters[2] += found_pairs
+    counters[3] += free_pairs
+    counters[4] += prune_pairs
+    counters[5] += n_dominated
+    return added, npruned
+
+
+def _prune(root, alive, first_child, next_sib, stack, pruned, pruned_when, npruned,
+           when):  # pragma: no cover - compiled
+    """Mark ``root`` and its alive descendants dead (as :meth:`BeliefTree.prune`), append
+    their ids to ``pruned`` (and ``when`` to ``pruned_when``); returns the new count."""
+    stack[0] = root
+    top = 1
+    while top > 0:
+        top -= 1
+        v = stack[top]
+        if not alive[v]:
+            continue
+        alive[v] = False
+        pruned[npruned] = v
+        pruned_when[npruned] = when
+        npruned += 1
+        ch = first_child[v]
+        while ch >= 0:
+            stack[top] = ch
+            top += 1
+            ch = next_sib[ch]
+    return npruned
+
+
+_prune_jit = None if numba is None else numba.njit(inline="always")(_prune)
+_append_pass_jit = _njit(_append_pass)
+
+
+def append_pass_available() -> bool:
+    """Whether :func:`append_pass` runs (Numba installed and the compiled kernels selected)."""
+    return not _off() and _append_pass_jit is not None
+
+
+def append_pass(*args):
+    """Run :func:`_append_pass` (arguments as documented there, already contiguous and of
+    the right dtypes), or return None when the compiled kernels are not selected."""
+    if _off() or _append_pass_jit is None:
+        return None
+    return _append_pass_jit(*args)
 
 
 def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None, rel=0.0):
@@ -599,5 +851,14 @@ def warm_up() -> None:
     eye = np.eye(2)[None]
     idx = np.zeros(1, np.int64)
     _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)
+    for d in (2, 4):
+        e = np.eye(d)[None]
+        e2 = np.concatenate([e, e])
+        summ = np.zeros((1, 3 + 2 * d))
+        m1 = -np.ones(2, np.int64)
+        _append_pass_jit(idx, idx, z + 1, e, e, idx, idx + 1, idx, z, e, e, summ, summ, 16,
+                         np.zeros(2), e2, e2.copy(), np.array([True, False]), m1, m1.copy(),
+                         1, 0.0, 1e-10, 1e-10, np.zeros(1, np.int8), np.zeros(2, np.int64),
+                         np.zeros(2, np.int64), np.zeros(2, np.int64), np.zeros(6, np.int64))
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)

@@ -80,6 +80,9 @@ ENGINE_PARAMS = (
     Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
     Param("reexpand", "bool", False, "re-propagate re-queued nodes along edges already "
           "propagated (Algorithm 1 literally; same result, more work)"),
+    Param("pareto_index", "bool", True, "AppendBelief through per-vertex indexes of the "
+          "belief sets and a compiled sequential pass (same decisions as the all-pairs "
+          "test, which false selects)"),
 )
 
 
@@ -159,7 +162,8 @@ class BeliefPlanner:
         self.graph = Graph(self.steering, self.env, self.model, self.sampler,
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights)
-        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel)
+        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel,
+                               index=s.pareto_index)
         self.prop = Propagator(self.model, self.R, self.chance,
                                margin_sigma=problem.sensing_margin)
         self.stats = RunStats()
