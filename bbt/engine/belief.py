@@ -122,12 +122,22 @@ def _pairs_below(g: int) -> tuple[np.ndarray, np.ndarray]:
 _BLOCK = 16
 
 
-def _summaries(cost: np.ndarray, P: np.ndarray, Pt: np.ndarray) -> np.ndarray:
-    """Per node: cost, max|diag P|, max|diag P~|, diag P, diag P~ (the columns
-    ``SUMMARY_*`` of :mod:`bbt.engine.kernels`), shape (len(cost), 3 + 2n)."""
-    dP = np.diagonal(P, axis1=1, axis2=2)
-    dT = np.diagonal(Pt, axis1=1, axis2=2)
-    n = dP.shape[1]
+def _tri(P: np.ndarray, Pt: np.ndarray) -> np.ndarray:
+    """Rows of lower triangles, ``P`` then ``P~`` (entry ``(a, b)``, ``b <= a``, at
+    ``a (a + 1) / 2 + b``): the layout the compiled AppendBelief pass reads."""
+    il = np.tril_indices(P.shape[-1])
+    return np.ascontiguousarray(np.concatenate([P[:, il[0], il[1]], Pt[:, il[0], il[1]]],
+                                               axis=1))
+
+
+def _summaries(cost: np.ndarray, tri: np.ndarray, n: int) -> np.ndarray:
+    """Per node (cost and the rows of :func:`_tri`): cost, max|diag P|, max|diag P~|,
+    diag P, diag P~ (the columns ``SUMMARY_*`` of :mod:`bbt.engine.kernels`), shape
+    (len(cost), 3 + 2n)."""
+    d = np.arange(n)
+    d = d * (d + 1) // 2 + d
+    dP = tri[:, d]
+    dT = tri[:, n * (n + 1) // 2 + d]
     out = np.zeros((cost.shape[0], 3 + 2 * n))
     out[:, _kernels.SUMMARY_COST] = cost
     if cost.shape[0]:
@@ -176,11 +186,13 @@ class _Arena:
     ``_BLOCK``), whose first ``n`` rows hold node ids with copies of their cost, ``P`` and
     ``P~`` (contiguous, so that a scan reads memory in order), and the block summaries
     ``bmin`` / ``bmax``: row ``j`` is the smallest and the largest of each summary column
-    (:func:`_summaries`) over the rows ``[j B, (j + 1) B)``.  A region is built sorted by
-    cost and appended to unsorted; pruned nodes stay in it (the pass reads the alive
-    flags), so the summaries bound a superset of the alive members and every skip stays
-    exact.  A region is rebuilt (alive ids only, sorted) when it is loose -- as many dead
-    or unsorted rows as sorted alive ones -- or full; the arena is repacked when half of it
+    (:func:`_summaries`) over the rows ``[j B, (j + 1) B)``.  ``P`` and ``P~`` are kept as
+    lower triangles (:func:`_tri`), with their scales ``max|diag|`` in ``sP``, ``sT``.  A
+    region is built in k-d order (:func:`_kd_order`: tight blocks) and appended to
+    unordered; pruned nodes stay in it (the pass reads the alive flags), so the summaries
+    bound a superset of the alive members and every skip stays exact.  A region is rebuilt
+    (alive ids only) when it is loose -- as many dead or unordered rows as ordered alive
+    ones -- or full; the arena is repacked when half of it
     is abandoned regions.
     """
 
@@ -189,8 +201,9 @@ class _Arena:
         self.cap = self.end = self.garbage = 0
         self.ids = np.zeros(0, dtype=np.int64)
         self.cost = np.zeros(0)
-        self.P = np.zeros((0, n, n))
-        self.Pt = np.zeros((0, n, n))
+        self.tri = np.zeros((0, n * (n + 1)))
+        self.sP = np.zeros(0)
+        self.sT = np.zeros(0)
         self.bmin = np.zeros((0, 3 + 2 * n))
         self.bmax = np.zeros((0, 3 + 2 * n))
         #: vertex -> [off, cap, used rows, sorted rows, dead rows]
@@ -198,18 +211,20 @@ class _Arena:
 
     def _resize(self, cap: int) -> None:
         """New arrays of ``cap`` rows with every region packed from 0, in order."""
-        old = (self.ids, self.cost, self.P, self.Pt)
+        old = (self.ids, self.cost, self.tri, self.sP, self.sT)
         oldb = (self.bmin, self.bmax)
         self.ids = np.zeros(cap, dtype=np.int64)
         self.cost = np.zeros(cap)
-        self.P = np.zeros((cap, self.n, self.n))
-        self.Pt = np.zeros((cap, self.n, self.n))
+        self.sP = np.zeros(cap)
+        self.sT = np.zeros(cap)
+        self.tri = np.zeros((cap, self.n * (self.n + 1)))
         self.bmin = np.zeros((cap // _BLOCK, oldb[0].shape[1]))
         self.bmax = np.zeros((cap // _BLOCK, oldb[0].shape[1]))
         end = 0
         for reg in self.regions.values():
             off, rcap, used = reg[0], reg[1], reg[2]
-            for new, src in zip((self.ids, self.cost, self.P, self.Pt), old, strict=True):
+            for new, src in zip((self.ids, self.cost, self.tri, self.sP, self.sT), old,
+                                strict=True):
                 new[end:end + used] = src[off:off + used]
             nb = -(-used // _BLOCK)
             for new, src in zip((self.bmin, self.bmax), oldb, strict=True):
@@ -233,20 +248,23 @@ class _Arena:
         hi = off + last
         if hi <= lo:
             return
-        summ = _summaries(self.cost[lo:hi], self.P[lo:hi], self.Pt[lo:hi])
+        summ = _summaries(self.cost[lo:hi], self.tri[lo:hi], self.n)
         starts = np.arange(0, hi - lo, _BLOCK)
         b0 = lo // _BLOCK
         self.bmin[b0:b0 + starts.size] = np.minimum.reduceat(summ, starts, axis=0)
         self.bmax[b0:b0 + starts.size] = np.maximum.reduceat(summ, starts, axis=0)
 
-    def build(self, vertex: int, ids: np.ndarray, tree: BeliefTree) -> list[int]:
-        """(Re)build ``vertex``'s region from the nodes ``ids``, sorted by cost."""
+    def build(self, vertex: int, ids: np.ndarray, tree: BeliefTree,
+              room: int = 0) -> list[int]:
+        """(Re)build ``vertex``'s region from the nodes ``ids`` in k-d order, with room for
+        at least ``room`` more."""
         old = self.regions.pop(vertex, None)
         if old is not None:
             self.garbage += old[1]
-        ids = ids[_kd_order(_summaries(tree._C[ids], tree._Pa[ids], tree._Pta[ids]))]
+        ids = ids[_kd_order(_summaries(tree._C[ids], _tri(tree._Pa[ids], tree._Pta[ids]),
+                                       self.n))]
         m = ids.size
-        rcap = max(2 * _BLOCK, -(-2 * m // _BLOCK) * _BLOCK)
+        rcap = max(2 * _BLOCK, -(-2 * (m + room) // _BLOCK) * _BLOCK)
         off = self._alloc(rcap)
         reg = [off, rcap, m, m, 0]
         self.regions[vertex] = reg
@@ -258,29 +276,23 @@ class _Arena:
         m = ids.size
         self.ids[off + at:off + at + m] = ids
         self.cost[off + at:off + at + m] = tree._C[ids]
-        self.P[off + at:off + at + m] = tree._Pa[ids]
-        self.Pt[off + at:off + at + m] = tree._Pta[ids]
+        if m:
+            tri = _tri(tree._Pa[ids], tree._Pta[ids])
+            self.tri[off + at:off + at + m] = tri
+            summ = _summaries(tree._C[ids], tri, self.n)
+            self.sP[off + at:off + at + m] = summ[:, _kernels.SUMMARY_SCALE_P]
+            self.sT[off + at:off + at + m] = summ[:, _kernels.SUMMARY_SCALE_T]
         self._summarize(off, at, at + m)
 
-    def region(self, vertex: int, tree: BeliefTree) -> list[int]:
-        """``vertex``'s region, rebuilt from its alive nodes when missing or loose."""
+    def region(self, vertex: int, tree: BeliefTree, room: int) -> list[int]:
+        """``vertex``'s region with room for ``room`` more rows, rebuilt from the vertex's
+        alive nodes when missing, loose or short of room."""
         reg = self.regions.get(vertex)
-        if reg is None or 2 * reg[4] > reg[2] or reg[2] - reg[3] > max(reg[3], 4 * _BLOCK):
+        if (reg is None or 2 * reg[4] > reg[2] or reg[2] - reg[3] > max(reg[3], 4 * _BLOCK)
+                or reg[1] - reg[2] < room):
             ids = np.array(tree.at_vertex.get(vertex, ()), dtype=np.int64)
-            reg = self.build(vertex, ids, tree)
+            reg = self.build(vertex, ids, tree, room)
         return reg
-
-    def extend(self, vertex: int, ids: np.ndarray, tree: BeliefTree) -> None:
-        """Append the new nodes ``ids`` to ``vertex``'s region (rebuilt when full)."""
-        reg = self.regions.get(vertex)
-        if reg is None:
-            return
-        if reg[2] + ids.size > reg[1]:
-            self.build(vertex, np.array(tree.at_vertex.get(vertex, ()), dtype=np.int64), tree)
-            return
-        at = reg[2]
-        reg[2] += ids.size
-        self._write(reg, at, ids, tree)
 
     def drop(self, vertex: int) -> None:
         """Forget ``vertex``'s region (a change the index did not see: rebuilt on use)."""
@@ -556,18 +568,21 @@ class BeliefTree:
         slot_of: dict[int, int] = {}
         slot = np.fromiter((slot_of.setdefault(v, len(slot_of)) for v in vertices),
                            dtype=np.int64, count=k)
-        regs = [arena.region(v, self) for v in slot_of]   # (may move other regions)
+        room = np.bincount(slot, minlength=len(slot_of)).tolist()
+        regs = [arena.region(v, self, r)                  # (may move other regions)
+                for v, r in zip(slot_of, room, strict=True)]
         soff = np.array([r[0] for r in regs], dtype=np.int64)
         scount = np.array([r[2] for r in regs], dtype=np.int64)
         status = np.zeros(k, dtype=np.int8)
         buf = self._buf
         added, npruned = _kernels.append_pass(
             slot, np.asarray(parents, dtype=np.int64).reshape(k), costs,
-            np.ascontiguousarray(Ps), np.ascontiguousarray(Pts), soff, scount, arena.ids,
-            arena.cost, arena.P, arena.Pt, arena.bmin, arena.bmax, _BLOCK, self._C,
-            self._Pa, self._Pta, self._alive, self._first_child, self._next_sib, n0,
-            self.epsilon, self.tol, max(self.tol, self.rel), status, buf[0], buf[1],
-            buf[2], self.index_counters)
+            np.ascontiguousarray(Ps), np.ascontiguousarray(Pts), _tri(Ps, Pts), soff, scount,
+            (arena.ids, arena.cost, arena.tri, arena.sP, arena.sT, arena.bmin, arena.bmax),
+            _BLOCK,
+            (self._C, self._Pa, self._Pta, self._alive, self._first_child, self._next_sib), n0,
+            (self.epsilon, self.tol, max(self.tol, self.rel)),
+            (status, buf[0], buf[1], buf[2], self.index_counters))
         # the Python side of the tree: node objects, child lists, per-vertex lists
         nodes = self.nodes
         out: list[BeliefNode | None] = [None] * k
@@ -585,9 +600,8 @@ class BeliefTree:
             new_at.setdefault(v, []).append(node.id)
         if len(nodes) != n0 + added:
             raise RuntimeError("AppendBelief: the compiled pass and the tree disagree")
-        # the new nodes enter their vertices' regions (unsorted, at the end)
-        for v, got in new_at.items():
-            arena.extend(v, np.array(got, dtype=np.int64), self)
+        for reg, used in zip(regs, scount.tolist(), strict=True):
+            reg[2] = used           # the pass appended the new nodes to their regions
         if npruned:
             self.pruned += npruned
             hit: set[int] = set()

@@ -401,62 +401,12 @@ def _shifted_pd(D, sign, shift, L):  # pragma: no cover - compiled
 _shifted_pd_jit = _njit(_shifted_pd)
 
 
-def _relation(c, P, Pt, u, cb, Pb, Ptb, w, epsilon, tol, ctol, th, ou, DP, DT,
-              L):  # pragma: no cover - compiled
-    """``(b dominates a, a dominates b)`` for node ``a = u`` of ``(c, P, Pt)`` and node
-    ``b = w`` of ``(cb, Pb, Ptb)``, evaluating only the directions asked for (``th``: b
-    dominates a, ``ou``: a dominates b; the other comes back False): the cost test, the
-    diagonal test with the pair's slack, then the Loewner tests by Cholesky factorisations
-    of ``D + slack I`` and ``slack I - D`` (see :func:`_shifted_pd`).  Each direction is
-    decided independently of the other, so asking for one gives the same answer as asking
-    for both."""
-    n = P.shape[1]
-    if th:
-        th = cb[w] <= c[u] + tol * max(abs(c[u]), 1.0)
-    if ou:
-        ou = c[u] <= cb[w] + tol * max(abs(cb[w]), 1.0)
-    if not (th or ou):
-        return False, False
-    sa = 0.0
-    sb = 0.0
-    ta = 0.0
-    tb = 0.0
-    for a in range(n):
-        sa = max(sa, abs(P[u, a, a]))
-        sb = max(sb, abs(Pb[w, a, a]))
-        ta = max(ta, abs(Pt[u, a, a]))
-        tb = max(tb, abs(Ptb[w, a, a]))
-    sP = epsilon + ctol * max(max(sb, sa), 1e-300)
-    sT = epsilon + ctol * max(max(tb, ta), 1e-300)
-    for a in range(n):
-        dp = P[u, a, a] - Pb[w, a, a]
-        dt = Pt[u, a, a] - Ptb[w, a, a]
-        if not (dp >= -sP and dt >= -sT):
-            th = False
-        if not (dp <= sP and dt <= sT):
-            ou = False
-    if not (th or ou):
-        return False, False
-    for a in range(n):
-        for b in range(n):
-            DP[a, b] = P[u, a, b] - Pb[w, a, b]
-            DT[a, b] = Pt[u, a, b] - Ptb[w, a, b]
-    if th:
-        th = _shifted_pd_jit(DP, 1.0, sP, L) and _shifted_pd_jit(DT, 1.0, sT, L)
-    if ou:
-        ou = _shifted_pd_jit(DP, -1.0, sP, L) and _shifted_pd_jit(DT, -1.0, sT, L)
-    return th, ou
-
-
-_relation_jit = None if numba is None else numba.njit(inline="always")(_relation)
-
-
 def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # pragma: no cover
     """Compiled twin of :func:`bbt.engine.belief.pairwise_relations` for the pairs
     ``(a, b) = (node ia[p] of (c, P, Pt), node ib[p] of (cb, Pb, Ptb))``, indexed so that
     nothing is gathered: the same cost, diagonal and slack tests; the Loewner tests
     ``lambda_min(D) >= -slack`` and ``lambda_max(D) <= slack`` by Cholesky factorisations of
-    ``D + slack I`` and ``slack I - D`` (see :func:`_relation`) instead of eigenvalues."""
+    ``D + slack I`` and ``slack I - D`` (see :func:`_shifted_pd`) instead of eigenvalues."""
     K = ia.shape[0]
     n = P.shape[1]
     theirs = np.zeros(K, dtype=np.bool_)
@@ -465,8 +415,40 @@ def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # p
     DT = np.empty((n, n))
     L = np.empty((n, n))
     for p in range(K):
-        th, ou = _relation_jit(c, P, Pt, ia[p], cb, Pb, Ptb, ib[p], epsilon, tol, ctol,
-                               True, True, DP, DT, L)
+        u = ia[p]
+        w = ib[p]
+        th = cb[w] <= c[u] + tol * max(abs(c[u]), 1.0)
+        ou = c[u] <= cb[w] + tol * max(abs(cb[w]), 1.0)
+        if not (th or ou):
+            continue
+        sa = 0.0
+        sb = 0.0
+        ta = 0.0
+        tb = 0.0
+        for a in range(n):
+            sa = max(sa, abs(P[u, a, a]))
+            sb = max(sb, abs(Pb[w, a, a]))
+            ta = max(ta, abs(Pt[u, a, a]))
+            tb = max(tb, abs(Ptb[w, a, a]))
+        sP = epsilon + ctol * max(max(sb, sa), 1e-300)
+        sT = epsilon + ctol * max(max(tb, ta), 1e-300)
+        for a in range(n):
+            dp = P[u, a, a] - Pb[w, a, a]
+            dt = Pt[u, a, a] - Ptb[w, a, a]
+            if not (dp >= -sP and dt >= -sT):
+                th = False
+            if not (dp <= sP and dt <= sT):
+                ou = False
+        if not (th or ou):
+            continue
+        for a in range(n):
+            for b in range(n):
+                DP[a, b] = P[u, a, b] - Pb[w, a, b]
+                DT[a, b] = Pt[u, a, b] - Ptb[w, a, b]
+        if th:
+            th = _shifted_pd_jit(DP, 1.0, sP, L) and _shifted_pd_jit(DT, 1.0, sT, L)
+        if ou:
+            ou = _shifted_pd_jit(DP, -1.0, sP, L) and _shifted_pd_jit(DT, -1.0, sT, L)
         theirs[p] = th
         ours[p] = ou
     return theirs, ours
@@ -484,7 +466,7 @@ SUMMARY_COST, SUMMARY_SCALE_P, SUMMARY_SCALE_T, SUMMARY_DIAG = 0, 1, 2, 3
 def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, Pu, Ptu, u, n, epsilon, tol, ctol,
                     th):  # pragma: no cover - compiled
     """Whether block ``blk`` can hold a member ``w`` with ``th`` (w dominates u) or
-    ``not th`` (u dominates w) by the tests of :func:`_relation`, from the block's
+    ``not th`` (u dominates w) by the tests of :func:`_row_test`, from the block's
     summaries alone.  Each bound is the test evaluated at the block's extreme values with
     the same floating-point operations, which are monotone, so ``False`` is exact: every
     member of the block fails the cost or a diagonal test.  ``Rc`` is the candidate's cost
@@ -518,22 +500,115 @@ def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, Pu, Ptu, u, n, epsilon, tol
 _block_may_hold_jit = None if numba is None else numba.njit(inline="always")(_block_may_hold)
 
 
-def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmin, bmax, B,
-                 C, Pa, Pta, alive, first_child, next_sib, n0, epsilon, tol, ctol, status,
-                 pruned, pruned_when, stack, counters):  # pragma: no cover - compiled
+def _shifted_pd_tri(X, u, Y, w, off, sign, shift, L, n):  # pragma: no cover - compiled
+    """:func:`_shifted_pd` of ``D = X[u] - Y[w]`` where rows ``X[u]`` and ``Y[w]`` hold lower
+    triangles (entry ``(a, b)``, ``b <= a``, at ``off + a (a + 1) / 2 + b``), ``D`` formed
+    entry by entry as it is read: the same operations on the same values (the
+    factorisation reads only the lower triangle), so the same decision."""
+    for a in range(n):
+        ra = off + a * (a + 1) // 2
+        for b in range(a + 1):
+            v = sign * (X[u, ra + b] - Y[w, ra + b]) + (shift if a == b else 0.0)
+            for q in range(b):
+                v -= L[a, q] * L[b, q]
+            if a == b:
+                if not (v > 0.0):
+                    return False
+                L[a, a] = np.sqrt(v)
+            else:
+                L[a, b] = v / L[b, b]
+    return True
+
+
+_shifted_pd_tri_jit = None if numba is None else numba.njit(inline="always")(_shifted_pd_tri)
+
+
+def _minors_ok(X, u, Y, w, off, sign, shift, n):  # pragma: no cover - compiled
+    """False only when :func:`_shifted_pd_tri` is sure to fail: some 2x2 principal minor
+    of ``M = sign (X[u] - Y[w]) + shift I`` (entries formed exactly as the factorisation
+    forms them) is negative beyond round-off.  A 2x2 test is a few multiplications where
+    the factorisation needs square roots and divisions, and on the double integrator's
+    belief sets it rejects nearly every pair whose diagonals pass (a position-velocity
+    correlation decides).  Exactness: if the Cholesky of ``M`` succeeds, ``M + E`` is
+    positive definite with ``|E_ab| <= g sqrt(M~_aa M~_bb)``, ``g = (n+1)u / (1-(n+1)u)``
+    (Higham, Thm 10.3), so every minor ``M_aa M_bb - M_ab^2 >= -4g/(1-g)^2 M_aa M_bb``, and
+    its floating-point value is within ``2u (M_aa M_bb + M_ab^2)`` of that: the margin
+    ``1e-12 (M_aa M_bb + M_ab^2)`` is orders of magnitude above both for any n < 10^3."""
+    for a in range(1, n):
+        ra = off + a * (a + 1) // 2
+        maa = sign * (X[u, ra + a] - Y[w, ra + a]) + shift
+        for b in range(a):
+            db = off + b * (b + 1) // 2 + b
+            mbb = sign * (X[u, db] - Y[w, db]) + shift
+            mab = sign * (X[u, ra + b] - Y[w, ra + b])
+            pr = maa * mbb
+            r = mab * mab
+            if pr - r < -1e-12 * (pr + r):
+                return False
+    return True
+
+
+_minors_ok_jit = None if numba is None else numba.njit(inline="always")(_minors_ok)
+
+
+def _row_test(th, cu, Rc, sa, ta, cq, i, acost, tri, asP, asT, q, epsilon, tol, ctol, L,
+              n):  # pragma: no cover - compiled
+    """One direction of :func:`_pairwise_relations` for candidate ``i`` and index row ``q``
+    (``th``:
+    the row's node dominates the candidate; else the reverse), on lower triangles
+    (``cq[i]``, ``tri[q]``: those of ``P`` then those of ``P~``, see
+    :func:`_shifted_pd_tri`), with the candidate's cost bound ``Rc`` and scales ``sa``,
+    ``ta`` and the row's scales ``asP[q]``, ``asT[q]`` computed once: the same tests on the
+    same values with the same floating-point operations, so the same answer; the 2x2
+    minors (:func:`_minors_ok`) only skip factorisations that would fail."""
+    if th:
+        if not (acost[q] <= Rc):
+            return False
+    else:
+        cw = acost[q]
+        if not (cu <= cw + tol * max(abs(cw), 1.0)):
+            return False
+    m = n * (n + 1) // 2
+    sP = epsilon + ctol * max(max(asP[q], sa), 1e-300)
+    sT = epsilon + ctol * max(max(asT[q], ta), 1e-300)
+    for a in range(n):
+        d = a * (a + 1) // 2 + a
+        dp = cq[i, d] - tri[q, d]
+        dt = cq[i, m + d] - tri[q, m + d]
+        if th:
+            if not (dp >= -sP and dt >= -sT):
+                return False
+        elif not (dp <= sP and dt <= sT):
+            return False
+    sign = 1.0 if th else -1.0
+    if not (_minors_ok_jit(cq, i, tri, q, 0, sign, sP, n)
+            and _minors_ok_jit(cq, i, tri, q, m, sign, sT, n)):
+        return False
+    return (_shifted_pd_tri_jit(cq, i, tri, q, 0, sign, sP, L, n)
+            and _shifted_pd_tri_jit(cq, i, tri, q, m, sign, sT, L, n))
+
+
+_row_test_jit = None if numba is None else numba.njit(inline="always")(_row_test)
+
+
+def _append_core(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0, params, out,
+                 n):  # pragma: no cover - compiled
     """AppendBelief's sequential pass over the candidates ``i`` (cost ``c[i]``, ``P[i]``,
     ``Pt[i]``, parent node ``parents[i]``) in order, exactly as
     :meth:`bbt.engine.belief.BeliefTree.append_batch` decides it, with each vertex's alive
     set scanned through its index instead of tested pair by pair.
 
-    The vertex of candidate ``i`` is ``slot[i]``; the nodes at slot ``s`` when the batch
-    starts are the rows ``q`` in ``[soff[s], soff[s] + scount[s])`` of the index arrays:
-    node ``ids[q]`` (it may be dead: ``alive`` decides) with copies of its cost
-    ``acost[q]``, ``aP[q]`` and ``aPt[q]``; ``soff[s]`` is a multiple of ``B`` and row
-    ``q // B`` of ``bmin`` / ``bmax`` summarises the block of ``B`` rows holding ``q``
-    (columns ``SUMMARY_*``).  A block whose summaries rule out every member is skipped
-    (:func:`_block_may_hold`); the other members are tested by :func:`_relation`.
-    Candidates added earlier in the batch are tested one by one.
+    The vertex of candidate ``i`` is ``slot[i]``; the nodes at slot ``s`` are the rows
+    ``q`` in ``[soff[s], soff[s] + scount[s])`` of the index arrays: node ``ids[q]`` (it
+    may be dead: ``alive`` decides) with copies of its cost ``acost[q]``, the lower
+    triangles of its ``P`` and ``P~`` in ``tri[q]`` (``cq[i]``: the candidate's, see
+    :func:`_shifted_pd_tri`) and its scales ``asP[q] = max|diag P|``, ``asT[q]`` (of
+    ``P~``).  ``soff[s]`` is a multiple of ``B``, and row ``q // B`` of ``bmin`` / ``bmax``
+    summarises the block of ``B`` rows holding ``q`` (columns ``SUMMARY_*``).  A block
+    whose summaries rule out every member is skipped (:func:`_block_may_hold`); the other
+    members are tested by :func:`_row_test`.  An added candidate is appended to its
+    slot's rows (the caller leaves room for every candidate) and its block's summaries,
+    and ``scount[s]`` grows, so later candidates see it.
 
     The search for a node that dominates the candidate stops at the first one; the nodes
     it dominates are pruned with their descendants (``first_child`` / ``next_sib``: the
@@ -544,16 +619,19 @@ def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmi
     Returns ``(added, pruned)``.  ``counters`` accumulates: blocks skipped, blocks
     scanned, pairs tested in searches that found a dominating node, pairs tested in
     searches that found none, pairs tested in the searches for dominated nodes, and the
-    number of dominated candidates."""
+    number of dominated candidates.
+
+    Arrays come in tuples (Numba's inliner takes at most a few dozen arguments):
+    ``index = (ids, acost, tri, asP, asT, bmin, bmax)``, ``store = (C, Pa, Pta, alive,
+    first_child, next_sib)``, ``params = (epsilon, tol, ctol)`` and ``out = (status,
+    pruned, pruned_when, stack, counters)``."""
+    ids, acost, tri, asP, asT, bmin, bmax = index
+    C, Pa, Pta, alive, first_child, next_sib = store
+    epsilon, tol, ctol = params
+    status, pruned, pruned_when, stack, counters = out
     k = c.shape[0]
-    n = P.shape[1]
-    nslot = soff.shape[0]
-    DP = np.empty((n, n))
-    DT = np.empty((n, n))
+    m2 = cq.shape[1]
     L = np.empty((n, n))
-    # candidates added in this batch, per slot, as linked lists of node ids
-    head = np.full(nslot, -1, dtype=np.int64)
-    nxt = np.full(k, -1, dtype=np.int64)
     added = 0
     npruned = 0
     skipped = scanned = found_pairs = free_pairs = prune_pairs = n_dominated = 0
@@ -587,25 +665,12 @@ def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmi
             for q in range(lo, min(lo + B, m1)):
                 if alive[ids[q]]:
                     tested += 1
-                    th, ou = _relation_jit(c, P, Pt, i, acost, aP, aPt, q, epsilon, tol,
-                                           ctol, True, False, DP, DT, L)
-                    if th:
+                    if _row_test_jit(True, cu, Rc, sa, ta, cq, i, acost, tri, asP, asT, q,
+                                     epsilon, tol, ctol, L, n):
                         dominated = True
                         break
             if dominated:
                 break
-        if not dominated:
-            j = head[s]
-            while j >= 0:
-                w = n0 + j
-                if alive[w]:
-                    tested += 1
-                    th, ou = _relation_jit(c, P, Pt, i, C, Pa, Pta, w, epsilon, tol, ctol,
-                                           True, False, DP, DT, L)
-                    if th:
-                        dominated = True
-                        break
-                j = nxt[j]
         if dominated:
             status[i] = 1
             found_pairs += tested
@@ -625,27 +690,15 @@ def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmi
                 w = ids[q]
                 if alive[w]:
                     prune_pairs += 1
-                    th, ou = _relation_jit(c, P, Pt, i, acost, aP, aPt, q, epsilon, tol,
-                                           ctol, False, True, DP, DT, L)
-                    if ou:
+                    if _row_test_jit(False, cu, Rc, sa, ta, cq, i, acost, tri, asP, asT, q,
+                                     epsilon, tol, ctol, L, n):
                         npruned = _prune_jit(w, alive, first_child, next_sib, stack,
                                              pruned, pruned_when, npruned, when)
-        j = head[s]
-        while j >= 0:
-            w = n0 + j
-            if alive[w]:
-                prune_pairs += 1
-                th, ou = _relation_jit(c, P, Pt, i, C, Pa, Pta, w, epsilon, tol, ctol,
-                                       False, True, DP, DT, L)
-                if ou:
-                    npruned = _prune_jit(w, alive, first_child, next_sib, stack, pruned,
-                                         pruned_when, npruned, when)
-            j = nxt[j]
         if not alive[par]:
             # it dominated one of its own ancestors and pruned the branch it hangs from
             status[i] = 1
             continue
-        # 3. add it
+        # 3. add it: to the node arrays, the tree's child lists and its slot's rows
         w = n0 + added
         C[w] = cu
         for a in range(n):
@@ -656,8 +709,22 @@ def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmi
         first_child[w] = -1
         next_sib[w] = first_child[par]
         first_child[par] = w
-        nxt[added] = head[s]
-        head[s] = added
+        r = m1
+        ids[r] = w
+        acost[r] = cu
+        for j in range(m2):
+            tri[r, j] = cq[i, j]
+        asP[r] = sa
+        asT[r] = ta
+        blk = r // B
+        fresh = r % B == 0
+        _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_COST, cu)
+        _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_SCALE_P, sa)
+        _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_SCALE_T, ta)
+        for a in range(n):
+            _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_DIAG + a, P[i, a, a])
+            _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_DIAG + n + a, Pt[i, a, a])
+        scount[s] += 1
         added += 1
         status[i] = 2
     counters[0] += skipped
@@ -667,6 +734,20 @@ def _append_pass(slot, parents, c, P, Pt, soff, scount, ids, acost, aP, aPt, bmi
     counters[4] += prune_pairs
     counters[5] += n_dominated
     return added, npruned
+
+
+def _merge_summary(bmin, bmax, blk, fresh, col, x):  # pragma: no cover - compiled
+    """Enter value ``x`` in column ``col`` of block ``blk``'s summaries (``fresh``: the
+    block's first row)."""
+    if fresh:
+        bmin[blk, col] = x
+        bmax[blk, col] = x
+    else:
+        bmin[blk, col] = min(bmin[blk, col], x)
+        bmax[blk, col] = max(bmax[blk, col], x)
+
+
+_merge_summary_jit = None if numba is None else numba.njit(inline="always")(_merge_summary)
 
 
 def _prune(root, alive, first_child, next_sib, stack, pruned, pruned_when, npruned,
@@ -693,7 +774,25 @@ def _prune(root, alive, first_child, next_sib, stack, pruned, pruned_when, nprun
 
 
 _prune_jit = None if numba is None else numba.njit(inline="always")(_prune)
+_append_core_jit = None if numba is None else numba.njit(inline="always")(_append_core)
+
+
+def _append_pass(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0, params,
+                 out):  # pragma: no cover - compiled
+    """:func:`_append_core` for any state dimension."""
+    return _append_core_jit(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
+                            params, out, P.shape[1])
+
+
+def _append_pass4(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0, params,
+                  out):  # pragma: no cover - compiled
+    """:func:`_append_core` compiled for n = 4 (constant loop bounds: unrolled tests)."""
+    return _append_core_jit(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
+                            params, out, 4)
+
+
 _append_pass_jit = _njit(_append_pass)
+_append_pass4_jit = _njit(_append_pass4)
 
 
 def append_pass_available() -> bool:
@@ -702,11 +801,12 @@ def append_pass_available() -> bool:
 
 
 def append_pass(*args):
-    """Run :func:`_append_pass` (arguments as documented there, already contiguous and of
+    """Run :func:`_append_core` (arguments as documented there, already contiguous and of
     the right dtypes), or return None when the compiled kernels are not selected."""
     if _off() or _append_pass_jit is None:
         return None
-    return _append_pass_jit(*args)
+    kernel = _append_pass4_jit if args[3].shape[1] == 4 else _append_pass_jit
+    return kernel(*args)
 
 
 def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None, rel=0.0):
@@ -856,9 +956,13 @@ def warm_up() -> None:
         e2 = np.concatenate([e, e])
         summ = np.zeros((1, 3 + 2 * d))
         m1 = -np.ones(2, np.int64)
-        _append_pass_jit(idx, idx, z + 1, e, e, idx, idx + 1, idx, z, e, e, summ, summ, 16,
-                         np.zeros(2), e2, e2.copy(), np.array([True, False]), m1, m1.copy(),
-                         1, 0.0, 1e-10, 1e-10, np.zeros(1, np.int8), np.zeros(2, np.int64),
-                         np.zeros(2, np.int64), np.zeros(2, np.int64), np.zeros(6, np.int64))
+        kernel = _append_pass4_jit if d == 4 else _append_pass_jit
+        tri = np.zeros((1, d * (d + 1)))
+        kernel(idx, idx, z + 1, e, e, tri, idx, idx + 1,
+               (idx, z, tri, z + 1, z + 1, summ, summ), 16,
+               (np.zeros(2), e2, e2.copy(), np.array([True, False]), m1, m1.copy()), 1,
+               (0.0, 1e-10, 1e-10), (np.zeros(1, np.int8), np.zeros(2, np.int64),
+                                     np.zeros(2, np.int64), np.zeros(2, np.int64),
+                                     np.zeros(6, np.int64)))
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)
