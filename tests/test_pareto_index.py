@@ -34,6 +34,7 @@ def _run_both(n, epsilon, rel, batches, make, root_vertex=0):
     ``make(rng_values, alive_ids, tree)`` -> candidates (vertex, P, Pt, cost, parent)."""
     plain = BeliefTree(epsilon=epsilon, rel=rel, index=False)
     fast = BeliefTree(epsilon=epsilon, rel=rel, index=True)
+    fast.index_min_pairs = 0        # the indexed pass for every batch, however small
     for t in (plain, fast):
         t.add_root(root_vertex, np.eye(n), 0.5 * np.eye(n))
     used_index = False

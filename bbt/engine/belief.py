@@ -359,6 +359,9 @@ class BeliefTree:
         #: Use the per-vertex index and the compiled sequential pass (when the compiled
         #: kernels are selected and ``order="partial"``); False: the plain all-pairs path.
         self.index = bool(index)
+        #: Below this many (candidate, node at its vertex) pairs a batch takes the plain
+        #: path, whose fixed cost is lower (the decisions are the same either way).
+        self.index_min_pairs = 2048
         self._arena: _Arena | None = None
         #: work of the indexed pass (see :func:`bbt.engine.kernels.append_pass`): blocks
         #: skipped, blocks scanned, pairs tested in searches for a dominating node that
@@ -456,7 +459,9 @@ class BeliefTree:
         Ps = np.asarray(Ps, dtype=float)
         Pts = np.asarray(Pts, dtype=float)
         max_probs = np.zeros(k) if max_probs is None else np.asarray(max_probs, dtype=float)
-        if k and self.index and self.order == "partial" and _kernels.append_pass_available():
+        if (k and self.index and self.order == "partial" and _kernels.append_pass_available()
+                and sum(len(self.at_vertex.get(v, ())) for v in vertices)
+                >= self.index_min_pairs):
             return self._append_indexed(vertices, Ps, Pts, costs, parents, edges, max_probs)
         eps, tol = self.epsilon, self.tol
         # candidate vs the nodes at its vertex now
