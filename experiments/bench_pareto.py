@@ -101,22 +101,27 @@ def report_replay(rows, plain, indexed) -> None:
           f"{per_vertex.size} vertices; identical decisions")
     print(f"alive nodes per vertex: median {np.median(per_vertex):.0f}, "
           f"p90 {np.percentile(per_vertex, 90):.0f}, max {per_vertex.max()}")
-    # time per candidate, attributed to bins of the candidate's vertex set size
-    # (a batch's time split over its candidates evenly)
-    cand_size = np.concatenate([np.asarray(r[1]) for r in rows])
-    cand_plain = np.concatenate([np.full(r[0], r[2] / r[0]) for r in rows])
-    cand_index = np.concatenate([np.full(r[0], r[3] / r[0]) for r in rows])
-    print("set size at the vertex | candidates | plain us/cand | indexed us/cand | ratio")
+    # batches binned by the mean size of the set at their candidates' vertices (AppendBelief
+    # runs a batch at a time, so time per candidate is a batch's time over its candidates)
+    mean_size = np.array([np.mean(r[1]) for r in rows])
+    ncand = np.array([r[0] for r in rows])
+    t_plain = np.array([r[2] for r in rows])
+    t_index = np.array([r[3] for r in rows])
+    print("mean set size at the candidates' vertices | batches | candidates | "
+          "plain us/cand | indexed us/cand | ratio")
     for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
-        m = (cand_size >= lo) & (cand_size < hi)
+        m = (mean_size >= lo) & (mean_size < hi)
         if not m.any():
             continue
-        tp, ti = cand_plain[m].mean() * 1e6, cand_index[m].mean() * 1e6
+        tp = t_plain[m].sum() / ncand[m].sum() * 1e6
+        ti = t_index[m].sum() / ncand[m].sum() * 1e6
         label = f"{lo}-{hi}" if hi < 10**9 else f">= {lo}"
-        print(f"{label:>22} | {int(m.sum()):10d} | {tp:13.1f} | {ti:15.1f} | {tp / ti:5.1f}x")
+        print(f"{label:>41} | {int(m.sum()):7d} | {int(ncand[m].sum()):10d} | {tp:13.1f} | "
+              f"{ti:15.1f} | {tp / ti:5.1f}x")
+    cand_size = np.concatenate([np.asarray(r[1]) for r in rows])
     tp, ti = sum(r[2] for r in rows), sum(r[3] for r in rows)
-    print(f"{'all':>22} | {cand_size.size:10d} | total {tp:.2f} s | total {ti:.2f} s | "
-          f"{tp / ti:5.1f}x")
+    print(f"{'all':>41} | {len(rows):7d} | {cand_size.size:10d} | total {tp:.2f} s | "
+          f"total {ti:.2f} s | {tp / ti:5.1f}x")
     c = indexed.index_counters
     pairs = int(c[2] + c[3] + c[4])
     allpairs = int(cand_size.sum())

@@ -131,20 +131,17 @@ def _tri(P: np.ndarray, Pt: np.ndarray) -> np.ndarray:
 
 
 def _summaries(cost: np.ndarray, tri: np.ndarray, n: int) -> np.ndarray:
-    """Per node (cost and the rows of :func:`_tri`): cost, max|diag P|, max|diag P~|,
-    diag P, diag P~ (the columns ``SUMMARY_*`` of :mod:`bbt.engine.kernels`), shape
-    (len(cost), 3 + 2n)."""
+    """Per node (cost and the rows of :func:`_tri`): cost, max|diag P|, max|diag P~|, the
+    lower triangles (the columns ``SUMMARY_*`` of :mod:`bbt.engine.kernels`), shape
+    (len(cost), 3 + n (n + 1))."""
     d = np.arange(n)
     d = d * (d + 1) // 2 + d
-    dP = tri[:, d]
-    dT = tri[:, n * (n + 1) // 2 + d]
-    out = np.zeros((cost.shape[0], 3 + 2 * n))
+    out = np.zeros((cost.shape[0], 3 + tri.shape[1]))
     out[:, _kernels.SUMMARY_COST] = cost
     if cost.shape[0]:
-        out[:, _kernels.SUMMARY_SCALE_P] = np.abs(dP).max(axis=1)
-        out[:, _kernels.SUMMARY_SCALE_T] = np.abs(dT).max(axis=1)
-    out[:, _kernels.SUMMARY_DIAG:_kernels.SUMMARY_DIAG + n] = dP
-    out[:, _kernels.SUMMARY_DIAG + n:] = dT
+        out[:, _kernels.SUMMARY_SCALE_P] = np.abs(tri[:, d]).max(axis=1)
+        out[:, _kernels.SUMMARY_SCALE_T] = np.abs(tri[:, n * (n + 1) // 2 + d]).max(axis=1)
+    out[:, _kernels.SUMMARY_TRI:] = tri
     return out
 
 
@@ -157,7 +154,7 @@ def _kd_order(summ: np.ndarray) -> np.ndarray:
     order = np.arange(m)
     if m <= _BLOCK:
         return order
-    cols = np.r_[_kernels.SUMMARY_COST, _kernels.SUMMARY_DIAG:summ.shape[1]]
+    cols = np.r_[_kernels.SUMMARY_COST, _kernels.SUMMARY_TRI:summ.shape[1]]
     X = summ[:, cols]
     span = X.max(axis=0) - X.min(axis=0)
     X = X / np.where(span > 0, span, 1.0)
@@ -204,8 +201,8 @@ class _Arena:
         self.tri = np.zeros((0, n * (n + 1)))
         self.sP = np.zeros(0)
         self.sT = np.zeros(0)
-        self.bmin = np.zeros((0, 3 + 2 * n))
-        self.bmax = np.zeros((0, 3 + 2 * n))
+        self.bmin = np.zeros((0, 3 + n * (n + 1)))
+        self.bmax = np.zeros((0, 3 + n * (n + 1)))
         #: vertex -> [off, cap, used rows, sorted rows, dead rows]
         self.regions: dict[int, list[int]] = {}
 

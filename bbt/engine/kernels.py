@@ -457,20 +457,29 @@ def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # p
 _pairwise_relations_jit = _njit(_pairwise_relations)
 
 
-#: Columns of the per-block summaries of :func:`append_pass` (then ``n`` diagonal entries of
-#: ``P`` and ``n`` of ``P~``): the block's smallest and largest cost, largest
-#: ``max|diag P|`` and ``max|diag P~|`` (the scales of the pair slack).
-SUMMARY_COST, SUMMARY_SCALE_P, SUMMARY_SCALE_T, SUMMARY_DIAG = 0, 1, 2, 3
+#: Columns of the per-block summaries of :func:`append_pass` (then the lower triangles of
+#: ``P`` and ``P~`` as in :func:`_shifted_pd_tri`): cost, ``max|diag P|`` and ``max|diag
+#: P~|`` (the scales of the pair slack); ``bmin`` holds each column's smallest value over
+#: the block, ``bmax`` its largest.
+SUMMARY_COST, SUMMARY_SCALE_P, SUMMARY_SCALE_T, SUMMARY_TRI = 0, 1, 2, 3
 
 
-def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, Pu, Ptu, u, n, epsilon, tol, ctol,
+def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, cq, u, n, epsilon, tol, ctol,
                     th):  # pragma: no cover - compiled
     """Whether block ``blk`` can hold a member ``w`` with ``th`` (w dominates u) or
     ``not th`` (u dominates w) by the tests of :func:`_row_test`, from the block's
-    summaries alone.  Each bound is the test evaluated at the block's extreme values with
-    the same floating-point operations, which are monotone, so ``False`` is exact: every
-    member of the block fails the cost or a diagonal test.  ``Rc`` is the candidate's cost
-    bound ``cu + tol max(|cu|, 1)``."""
+    summaries alone (``cq[u]``: the candidate's lower triangles).  ``False`` is exact:
+    every member of the block fails the cost test, a diagonal test or a factorisation.
+
+    * Cost and diagonal: each bound is the member's test evaluated at the block's extreme
+      values with the same floating-point operations, which are monotone.
+    * 2x2 minors: for every member that passes the diagonal tests, the factorised matrix
+      ``M = sign D + slack I`` has ``0 <= M_aa <= A``, ``0 <= M_bb <= B`` (bounds from the
+      extremes, as above) and ``|M_ab| >= g`` (the distance of 0 from the interval of
+      ``M_ab`` over the block), so its minor is at most ``A B - g^2``; when ``g^2`` exceeds
+      ``A B (1 + 1e-9)`` the minor is negative beyond what a successful factorisation
+      allows (see :func:`_minors_ok`), so every member fails.
+    ``Rc`` is the candidate's cost bound ``cu + tol max(|cu|, 1)``."""
     if th:
         if bmin[blk, SUMMARY_COST] > Rc:
             return False
@@ -479,21 +488,45 @@ def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, Pu, Ptu, u, n, epsilon, tol
         hi = bmax[blk, SUMMARY_COST]
         if cu > hi + tol * max(max(abs(hi), abs(lo)), 1.0):
             return False
+    m = n * (n + 1) // 2
     # the largest slack of any pair (u, w in the block)
     sP = epsilon + ctol * max(max(bmax[blk, SUMMARY_SCALE_P], sa), 1e-300)
     sT = epsilon + ctol * max(max(bmax[blk, SUMMARY_SCALE_T], ta), 1e-300)
     for a in range(n):
+        d = a * (a + 1) // 2 + a
         if th:
             # w dominates u needs P_u[a,a] - P_w[a,a] >= -slack for some w
-            if Pu[u, a, a] - bmin[blk, SUMMARY_DIAG + a] < -sP:
+            if cq[u, d] - bmin[blk, SUMMARY_TRI + d] < -sP:
                 return False
-            if Ptu[u, a, a] - bmin[blk, SUMMARY_DIAG + n + a] < -sT:
+            if cq[u, m + d] - bmin[blk, SUMMARY_TRI + m + d] < -sT:
                 return False
         else:
-            if Pu[u, a, a] - bmax[blk, SUMMARY_DIAG + a] > sP:
+            if cq[u, d] - bmax[blk, SUMMARY_TRI + d] > sP:
                 return False
-            if Ptu[u, a, a] - bmax[blk, SUMMARY_DIAG + n + a] > sT:
+            if cq[u, m + d] - bmax[blk, SUMMARY_TRI + m + d] > sT:
                 return False
+    for off in range(2):
+        o = off * m
+        slack = sT if off else sP
+        for a in range(1, n):
+            ra = a * (a + 1) // 2
+            da = o + ra + a
+            if th:
+                A = (cq[u, da] - bmin[blk, SUMMARY_TRI + da]) + slack
+            else:
+                A = -(cq[u, da] - bmax[blk, SUMMARY_TRI + da]) + slack
+            for b in range(a):
+                db = o + b * (b + 1) // 2 + b
+                if th:
+                    Bv = (cq[u, db] - bmin[blk, SUMMARY_TRI + db]) + slack
+                else:
+                    Bv = -(cq[u, db] - bmax[blk, SUMMARY_TRI + db]) + slack
+                ab = o + ra + b
+                lo = cq[u, ab] - bmax[blk, SUMMARY_TRI + ab]
+                hi = cq[u, ab] - bmin[blk, SUMMARY_TRI + ab]
+                g = max(0.0, max(lo, -hi))
+                if g * g > (A * Bv) * (1.0 + 1e-9):
+                    return False
     return True
 
 
@@ -656,7 +689,7 @@ def _append_core(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
         dominated = False
         tested = 0
         for blk in range(b0, b1):
-            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, P, Pt, i, n,
+            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, cq, i, n,
                                        epsilon, tol, ctol, True):
                 skipped += 1
                 continue
@@ -680,7 +713,7 @@ def _append_core(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
         # 2. prune every alive node at the vertex that the candidate dominates
         when = n0 + added
         for blk in range(b0, b1):
-            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, P, Pt, i, n,
+            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, cq, i, n,
                                        epsilon, tol, ctol, False):
                 skipped += 1
                 continue
@@ -721,9 +754,8 @@ def _append_core(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
         _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_COST, cu)
         _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_SCALE_P, sa)
         _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_SCALE_T, ta)
-        for a in range(n):
-            _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_DIAG + a, P[i, a, a])
-            _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_DIAG + n + a, Pt[i, a, a])
+        for j in range(m2):
+            _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_TRI + j, cq[i, j])
         scount[s] += 1
         added += 1
         status[i] = 2
@@ -954,7 +986,7 @@ def warm_up() -> None:
     for d in (2, 4):
         e = np.eye(d)[None]
         e2 = np.concatenate([e, e])
-        summ = np.zeros((1, 3 + 2 * d))
+        summ = np.zeros((1, 3 + d * (d + 1)))
         m1 = -np.ones(2, np.int64)
         kernel = _append_pass4_jit if d == 4 else _append_pass_jit
         tri = np.zeros((1, d * (d + 1)))
