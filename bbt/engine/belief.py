@@ -324,7 +324,9 @@ class BeliefTree:
     """All belief nodes, the Pareto set of each vertex, and AppendBelief with pruning.
 
     ``order="cost"`` replaces the partial order by cost alone (one node per vertex): the
-    ablation that shows why the partial order matters.
+    ablation that shows why the partial order matters.  ``index=True`` (with the compiled
+    kernels) runs AppendBelief through per-vertex indexes (:class:`_Arena`) and a compiled
+    sequential pass; ``index=False`` runs the plain all-pairs test.  Both decide alike.
     """
 
     def __init__(self, epsilon: float = 0.0, tol: float = 1e-10, order: str = "partial",
