@@ -17,9 +17,10 @@ import os
 
 import numpy as np
 
-__all__ = ["ENABLED", "BACKENDS", "box_clearance", "mc_tail_counts", "pairwise_relations",
-           "polylines_hit_boxes", "propagate_time_invariant", "propagate_time_varying",
-           "selected", "tv_lqr_gains", "use", "warm_up"]
+__all__ = ["ENABLED", "BACKENDS", "append_pass", "append_pass_available", "box_clearance",
+           "mc_tail_counts", "pairwise_relations", "polylines_hit_boxes",
+           "propagate_time_invariant", "propagate_time_varying", "selected", "tv_lqr_gains",
+           "use", "warm_up"]
 
 
 def _numba_wanted() -> bool:
@@ -463,6 +464,390 @@ def _pairwise_relations(c, P, Pt, ia, cb, Pb, Ptb, ib, epsilon, tol, ctol):  # p
 _pairwise_relations_jit = _njit(_pairwise_relations)
 
 
+#: Columns of the per-block summaries of :func:`append_pass` (then the lower triangles of
+#: ``P`` and ``P~`` as in :func:`_shifted_pd_tri`): cost, ``max|diag P|`` and ``max|diag
+#: P~|`` (the scales of the pair slack); ``bmin`` holds each column's smallest value over
+#: the block, ``bmax`` its largest.
+SUMMARY_COST, SUMMARY_SCALE_P, SUMMARY_SCALE_T, SUMMARY_TRI = 0, 1, 2, 3
+
+
+def _block_may_hold(bmin, bmax, blk, cu, Rc, sa, ta, cq, u, n, epsilon, tol, ctol,
+                    th):  # pragma: no cover - compiled
+    """Whether block ``blk`` can hold a member ``w`` with ``th`` (w dominates u) or
+    ``not th`` (u dominates w) by the tests of :func:`_row_test`, from the block's
+    summaries alone (``cq[u]``: the candidate's lower triangles).  ``False`` is exact:
+    every member of the block fails the cost test, a diagonal test or a factorisation.
+
+    * Cost and diagonal: each bound is the member's test evaluated at the block's extreme
+      values with the same floating-point operations, which are monotone.
+    * 2x2 minors: for every member that passes the diagonal tests, the factorised matrix
+      ``M = sign D + slack I`` has ``0 <= M_aa <= A``, ``0 <= M_bb <= B`` (bounds from the
+      extremes, as above) and ``|M_ab| >= g`` (the distance of 0 from the interval of
+      ``M_ab`` over the block), so its minor is at most ``A B - g^2``; when ``g^2`` exceeds
+      ``A B (1 + 1e-9)`` the minor is negative beyond what a successful factorisation
+      allows (see :func:`_minors_ok`), so every member fails.
+    ``Rc`` is the candidate's cost bound ``cu + tol max(|cu|, 1)``."""
+    if th:
+        if bmin[blk, SUMMARY_COST] > Rc:
+            return False
+    else:
+        lo = bmin[blk, SUMMARY_COST]
+        hi = bmax[blk, SUMMARY_COST]
+        if cu > hi + tol * max(max(abs(hi), abs(lo)), 1.0):
+            return False
+    m = n * (n + 1) // 2
+    # the largest slack of any pair (u, w in the block)
+    sP = epsilon + ctol * max(max(bmax[blk, SUMMARY_SCALE_P], sa), 1e-300)
+    sT = epsilon + ctol * max(max(bmax[blk, SUMMARY_SCALE_T], ta), 1e-300)
+    for a in range(n):
+        d = a * (a + 1) // 2 + a
+        if th:
+            # w dominates u needs P_u[a,a] - P_w[a,a] >= -slack for some w
+            if cq[u, d] - bmin[blk, SUMMARY_TRI + d] < -sP:
+                return False
+            if cq[u, m + d] - bmin[blk, SUMMARY_TRI + m + d] < -sT:
+                return False
+        else:
+            if cq[u, d] - bmax[blk, SUMMARY_TRI + d] > sP:
+                return False
+            if cq[u, m + d] - bmax[blk, SUMMARY_TRI + m + d] > sT:
+                return False
+    for off in range(2):
+        o = off * m
+        slack = sT if off else sP
+        for a in range(1, n):
+            ra = a * (a + 1) // 2
+            da = o + ra + a
+            if th:
+                A = (cq[u, da] - bmin[blk, SUMMARY_TRI + da]) + slack
+            else:
+                A = -(cq[u, da] - bmax[blk, SUMMARY_TRI + da]) + slack
+            for b in range(a):
+                db = o + b * (b + 1) // 2 + b
+                if th:
+                    Bv = (cq[u, db] - bmin[blk, SUMMARY_TRI + db]) + slack
+                else:
+                    Bv = -(cq[u, db] - bmax[blk, SUMMARY_TRI + db]) + slack
+                ab = o + ra + b
+                lo = cq[u, ab] - bmax[blk, SUMMARY_TRI + ab]
+                hi = cq[u, ab] - bmin[blk, SUMMARY_TRI + ab]
+                g = max(0.0, max(lo, -hi))
+                if g * g > (A * Bv) * (1.0 + 1e-9):
+                    return False
+    return True
+
+
+_block_may_hold_jit = None if numba is None else numba.njit(inline="always")(_block_may_hold)
+
+
+def _shifted_pd_tri(X, u, Y, w, off, sign, shift, L, n):  # pragma: no cover - compiled
+    """:func:`_shifted_pd` of ``D = X[u] - Y[w]`` where rows ``X[u]`` and ``Y[w]`` hold lower
+    triangles (entry ``(a, b)``, ``b <= a``, at ``off + a (a + 1) / 2 + b``), ``D`` formed
+    entry by entry as it is read: the same operations on the same values (the
+    factorisation reads only the lower triangle), so the same decision."""
+    for a in range(n):
+        ra = off + a * (a + 1) // 2
+        for b in range(a + 1):
+            v = sign * (X[u, ra + b] - Y[w, ra + b]) + (shift if a == b else 0.0)
+            for q in range(b):
+                v -= L[a, q] * L[b, q]
+            if a == b:
+                if not (v > 0.0):
+                    return False
+                L[a, a] = np.sqrt(v)
+            else:
+                L[a, b] = v / L[b, b]
+    return True
+
+
+_shifted_pd_tri_jit = None if numba is None else numba.njit(inline="always")(_shifted_pd_tri)
+
+
+def _minors_ok(X, u, Y, w, off, sign, shift, n):  # pragma: no cover - compiled
+    """False only when :func:`_shifted_pd_tri` is sure to fail: some 2x2 principal minor
+    of ``M = sign (X[u] - Y[w]) + shift I`` (entries formed exactly as the factorisation
+    forms them) is negative beyond round-off.  A 2x2 test is a few multiplications where
+    the factorisation needs square roots and divisions, and on the double integrator's
+    belief sets it rejects nearly every pair whose diagonals pass (a position-velocity
+    correlation decides).  Exactness: if the Cholesky of ``M`` succeeds, ``M + E`` is
+    positive definite with ``|E_ab| <= g sqrt(M~_aa M~_bb)``, ``g = (n+1)u / (1-(n+1)u)``
+    (Higham, Thm 10.3), so every minor ``M_aa M_bb - M_ab^2 >= -4g/(1-g)^2 M_aa M_bb``, and
+    its floating-point value is within ``2u (M_aa M_bb + M_ab^2)`` of that: the margin
+    ``1e-12 (M_aa M_bb + M_ab^2)`` is orders of magnitude above both for any n < 10^3."""
+    for a in range(1, n):
+        ra = off + a * (a + 1) // 2
+        maa = sign * (X[u, ra + a] - Y[w, ra + a]) + shift
+        for b in range(a):
+            db = off + b * (b + 1) // 2 + b
+            mbb = sign * (X[u, db] - Y[w, db]) + shift
+            mab = sign * (X[u, ra + b] - Y[w, ra + b])
+            pr = maa * mbb
+            r = mab * mab
+            if pr - r < -1e-12 * (pr + r):
+                return False
+    return True
+
+
+_minors_ok_jit = None if numba is None else numba.njit(inline="always")(_minors_ok)
+
+
+def _row_test(th, cu, Rc, sa, ta, cq, i, acost, tri, asP, asT, q, epsilon, tol, ctol, L,
+              n):  # pragma: no cover - compiled
+    """One direction of :func:`_pairwise_relations` for candidate ``i`` and index row ``q``
+    (``th``:
+    the row's node dominates the candidate; else the reverse), on lower triangles
+    (``cq[i]``, ``tri[q]``: those of ``P`` then those of ``P~``, see
+    :func:`_shifted_pd_tri`), with the candidate's cost bound ``Rc`` and scales ``sa``,
+    ``ta`` and the row's scales ``asP[q]``, ``asT[q]`` computed once: the same tests on the
+    same values with the same floating-point operations, so the same answer; the 2x2
+    minors (:func:`_minors_ok`) only skip factorisations that would fail."""
+    if th:
+        if not (acost[q] <= Rc):
+            return False
+    else:
+        cw = acost[q]
+        if not (cu <= cw + tol * max(abs(cw), 1.0)):
+            return False
+    m = n * (n + 1) // 2
+    sP = epsilon + ctol * max(max(asP[q], sa), 1e-300)
+    sT = epsilon + ctol * max(max(asT[q], ta), 1e-300)
+    for a in range(n):
+        d = a * (a + 1) // 2 + a
+        dp = cq[i, d] - tri[q, d]
+        dt = cq[i, m + d] - tri[q, m + d]
+        if th:
+            if not (dp >= -sP and dt >= -sT):
+                return False
+        elif not (dp <= sP and dt <= sT):
+            return False
+    sign = 1.0 if th else -1.0
+    if not (_minors_ok_jit(cq, i, tri, q, 0, sign, sP, n)
+            and _minors_ok_jit(cq, i, tri, q, m, sign, sT, n)):
+        return False
+    return (_shifted_pd_tri_jit(cq, i, tri, q, 0, sign, sP, L, n)
+            and _shifted_pd_tri_jit(cq, i, tri, q, m, sign, sT, L, n))
+
+
+_row_test_jit = None if numba is None else numba.njit(inline="always")(_row_test)
+
+
+def _append_core(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0, params, out,
+                 n):  # pragma: no cover - compiled
+    """AppendBelief's sequential pass over the candidates ``i`` (cost ``c[i]``, ``P[i]``,
+    ``Pt[i]``, parent node ``parents[i]``) in order, exactly as
+    :meth:`bbt.engine.belief.BeliefTree.append_batch` decides it, with each vertex's alive
+    set scanned through its index instead of tested pair by pair.
+
+    The vertex of candidate ``i`` is ``slot[i]``; the nodes at slot ``s`` are the rows
+    ``q`` in ``[soff[s], soff[s] + scount[s])`` of the index arrays: node ``ids[q]`` (it
+    may be dead: ``alive`` decides) with copies of its cost ``acost[q]``, the lower
+    triangles of its ``P`` and ``P~`` in ``tri[q]`` (``cq[i]``: the candidate's, see
+    :func:`_shifted_pd_tri`) and its scales ``asP[q] = max|diag P|``, ``asT[q]`` (of
+    ``P~``).  ``soff[s]`` is a multiple of ``B``, and row ``q // B`` of ``bmin`` / ``bmax``
+    summarises the block of ``B`` rows holding ``q`` (columns ``SUMMARY_*``).  A block
+    whose summaries rule out every member is skipped (:func:`_block_may_hold`); the other
+    members are tested by :func:`_row_test`.  An added candidate is appended to its
+    slot's rows (the caller leaves room for every candidate) and its block's summaries,
+    and ``scount[s]`` grows, so later candidates see it.
+
+    The search for a node that dominates the candidate stops at the first one; the nodes
+    it dominates are pruned with their descendants (``first_child`` / ``next_sib``: the
+    tree's child lists), their ids written to ``pruned`` and the number of nodes created
+    at that moment to ``pruned_when``.  An added candidate becomes node ``n0 + j`` (the
+    ``j``-th added): its cost, ``P``, ``P~``, ``alive`` flag and child link are written to
+    the node arrays.  ``status[i]``: 0 skipped (dead parent), 1 dominated, 2 added.
+    Returns ``(added, pruned)``.  ``counters`` accumulates: blocks skipped, blocks
+    scanned, pairs tested in searches that found a dominating node, pairs tested in
+    searches that found none, pairs tested in the searches for dominated nodes, and the
+    number of dominated candidates.
+
+    Arrays come in tuples (Numba's inliner takes at most a few dozen arguments):
+    ``index = (ids, acost, tri, asP, asT, bmin, bmax)``, ``store = (C, Pa, Pta, alive,
+    first_child, next_sib)``, ``params = (epsilon, tol, ctol)`` and ``out = (status,
+    pruned, pruned_when, stack, counters)``."""
+    ids, acost, tri, asP, asT, bmin, bmax = index
+    C, Pa, Pta, alive, first_child, next_sib = store
+    epsilon, tol, ctol = params
+    status, pruned, pruned_when, stack, counters = out
+    k = c.shape[0]
+    m2 = cq.shape[1]
+    L = np.empty((n, n))
+    added = 0
+    npruned = 0
+    skipped = scanned = found_pairs = free_pairs = prune_pairs = n_dominated = 0
+    for i in range(k):
+        par = parents[i]
+        if not alive[par]:
+            status[i] = 0
+            continue
+        s = slot[i]
+        cu = c[i]
+        Rc = cu + tol * max(abs(cu), 1.0)
+        sa = 0.0
+        ta = 0.0
+        for a in range(n):
+            sa = max(sa, abs(P[i, a, a]))
+            ta = max(ta, abs(Pt[i, a, a]))
+        m0 = soff[s]
+        m1 = m0 + scount[s]
+        b0 = m0 // B
+        b1 = (m1 + B - 1) // B
+        # 1. is the candidate dominated by an alive node at its vertex?
+        dominated = False
+        tested = 0
+        for blk in range(b0, b1):
+            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, cq, i, n,
+                                       epsilon, tol, ctol, True):
+                skipped += 1
+                continue
+            scanned += 1
+            lo = blk * B
+            for q in range(lo, min(lo + B, m1)):
+                if alive[ids[q]]:
+                    tested += 1
+                    if _row_test_jit(True, cu, Rc, sa, ta, cq, i, acost, tri, asP, asT, q,
+                                     epsilon, tol, ctol, L, n):
+                        dominated = True
+                        break
+            if dominated:
+                break
+        if dominated:
+            status[i] = 1
+            found_pairs += tested
+            n_dominated += 1
+            continue
+        free_pairs += tested
+        # 2. prune every alive node at the vertex that the candidate dominates
+        when = n0 + added
+        for blk in range(b0, b1):
+            if not _block_may_hold_jit(bmin, bmax, blk, cu, Rc, sa, ta, cq, i, n,
+                                       epsilon, tol, ctol, False):
+                skipped += 1
+                continue
+            scanned += 1
+            lo = blk * B
+            for q in range(lo, min(lo + B, m1)):
+                w = ids[q]
+                if alive[w]:
+                    prune_pairs += 1
+                    if _row_test_jit(False, cu, Rc, sa, ta, cq, i, acost, tri, asP, asT, q,
+                                     epsilon, tol, ctol, L, n):
+                        npruned = _prune_jit(w, alive, first_child, next_sib, stack,
+                                             pruned, pruned_when, npruned, when)
+        if not alive[par]:
+            # it dominated one of its own ancestors and pruned the branch it hangs from
+            status[i] = 1
+            continue
+        # 3. add it: to the node arrays, the tree's child lists and its slot's rows
+        w = n0 + added
+        C[w] = cu
+        for a in range(n):
+            for b in range(n):
+                Pa[w, a, b] = P[i, a, b]
+                Pta[w, a, b] = Pt[i, a, b]
+        alive[w] = True
+        first_child[w] = -1
+        next_sib[w] = first_child[par]
+        first_child[par] = w
+        r = m1
+        ids[r] = w
+        acost[r] = cu
+        for j in range(m2):
+            tri[r, j] = cq[i, j]
+        asP[r] = sa
+        asT[r] = ta
+        blk = r // B
+        fresh = r % B == 0
+        _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_COST, cu)
+        _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_SCALE_P, sa)
+        _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_SCALE_T, ta)
+        for j in range(m2):
+            _merge_summary_jit(bmin, bmax, blk, fresh, SUMMARY_TRI + j, cq[i, j])
+        scount[s] += 1
+        added += 1
+        status[i] = 2
+    counters[0] += skipped
+    counters[1] += scanned
+    counters[2] += found_pairs
+    counters[3] += free_pairs
+    counters[4] += prune_pairs
+    counters[5] += n_dominated
+    return added, npruned
+
+
+def _merge_summary(bmin, bmax, blk, fresh, col, x):  # pragma: no cover - compiled
+    """Enter value ``x`` in column ``col`` of block ``blk``'s summaries (``fresh``: the
+    block's first row)."""
+    if fresh:
+        bmin[blk, col] = x
+        bmax[blk, col] = x
+    else:
+        bmin[blk, col] = min(bmin[blk, col], x)
+        bmax[blk, col] = max(bmax[blk, col], x)
+
+
+_merge_summary_jit = None if numba is None else numba.njit(inline="always")(_merge_summary)
+
+
+def _prune(root, alive, first_child, next_sib, stack, pruned, pruned_when, npruned,
+           when):  # pragma: no cover - compiled
+    """Mark ``root`` and its alive descendants dead (as :meth:`BeliefTree.prune`), append
+    their ids to ``pruned`` (and ``when`` to ``pruned_when``); returns the new count."""
+    stack[0] = root
+    top = 1
+    while top > 0:
+        top -= 1
+        v = stack[top]
+        if not alive[v]:
+            continue
+        alive[v] = False
+        pruned[npruned] = v
+        pruned_when[npruned] = when
+        npruned += 1
+        ch = first_child[v]
+        while ch >= 0:
+            stack[top] = ch
+            top += 1
+            ch = next_sib[ch]
+    return npruned
+
+
+_prune_jit = None if numba is None else numba.njit(inline="always")(_prune)
+_append_core_jit = None if numba is None else numba.njit(inline="always")(_append_core)
+
+
+def _append_pass(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0, params,
+                 out):  # pragma: no cover - compiled
+    """:func:`_append_core` for any state dimension."""
+    return _append_core_jit(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
+                            params, out, P.shape[1])
+
+
+def _append_pass4(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0, params,
+                  out):  # pragma: no cover - compiled
+    """:func:`_append_core` compiled for n = 4 (constant loop bounds: unrolled tests)."""
+    return _append_core_jit(slot, parents, c, P, Pt, cq, soff, scount, index, B, store, n0,
+                            params, out, 4)
+
+
+_append_pass_jit = _njit(_append_pass)
+_append_pass4_jit = _njit(_append_pass4)
+
+
+def append_pass_available() -> bool:
+    """Whether :func:`append_pass` runs (Numba installed and the compiled kernels selected)."""
+    return not _off() and _append_pass_jit is not None
+
+
+def append_pass(*args):
+    """Run :func:`_append_core` (arguments as documented there, already contiguous and of
+    the right dtypes), or return None when the compiled kernels are not selected."""
+    if _off() or _append_pass_jit is None:
+        return None
+    kernel = _append_pass4_jit if args[3].shape[1] == 4 else _append_pass_jit
+    return kernel(*args)
+
+
 def pairwise_relations(c, P, Pt, cb, Pb, Ptb, epsilon, tol, ia=None, ib=None, rel=0.0):
     """Compiled ``(b_dom_a, a_dom_b)`` for the pairs ``(ia[p], ib[p])`` (default: aligned
     stacks, ``ia = ib = arange``), or None without Numba.  ``rel``: the relative part of the
@@ -703,6 +1088,19 @@ def warm_up() -> None:
     eye = np.eye(2)[None]
     idx = np.zeros(1, np.int64)
     _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)
+    for d in (2, 4):
+        e = np.eye(d)[None]
+        e2 = np.concatenate([e, e])
+        summ = np.zeros((1, 3 + d * (d + 1)))
+        m1 = -np.ones(2, np.int64)
+        kernel = _append_pass4_jit if d == 4 else _append_pass_jit
+        tri = np.zeros((1, d * (d + 1)))
+        kernel(idx, idx, z + 1, e, e, tri, idx, idx + 1,
+               (idx, z, tri, z + 1, z + 1, summ, summ), 16,
+               (np.zeros(2), e2, e2.copy(), np.array([True, False]), m1, m1.copy()), 1,
+               (0.0, 1e-10, 1e-10), (np.zeros(1, np.int8), np.zeros(2, np.int64),
+                                     np.zeros(2, np.int64), np.zeros(2, np.int64),
+                                     np.zeros(6, np.int64)))
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)
     e2 = np.eye(2)

@@ -87,6 +87,9 @@ ENGINE_PARAMS = (
     Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
     Param("reexpand", "bool", False, "re-propagate re-queued nodes along edges already "
           "propagated (Algorithm 1 literally; same result, more work)"),
+    Param("pareto_index", "bool", True, "AppendBelief through per-vertex indexes of the "
+          "belief sets and a compiled sequential pass (same decisions as the all-pairs "
+          "test, which false selects)"),
 )
 
 
@@ -169,7 +172,8 @@ class BeliefPlanner:
                            gamma=s.gamma, max_radius=s.max_radius, max_neighbors=s.max_neighbors,
                            metric_weights=s.metric_weights,
                            sensor=getattr(problem, "sensor", None))
-        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel)
+        self.tree = BeliefTree(epsilon=s.epsilon, order=s.order, rel=s.epsilon_rel,
+                               index=s.pareto_index)
         self.prop = Propagator(self.model, self.R, self.chance,
                                margin_sigma=problem.sensing_margin,
                                sensor=getattr(problem, "sensor", None), marg=marg)
