@@ -43,13 +43,46 @@ Matrix = list[list[Number]]
 class Shape(_Strict):
     box: list[Number] | None = None
     polygon: list[list[Number]] | None = None
+    polyhedron: list[list[Number]] | None = None     # 3-D: vertices of a convex polyhedron
 
     @field_validator("box")
     @classmethod
     def _box(cls, v):
+        if v is not None and len(v) == 6:
+            if not all(v[i] < v[i + 3] for i in range(3)):
+                raise ValueError("box must be [xmin, ymin, zmin, xmax, ymax, zmax] with "
+                                 "min < max on every axis")
+            return v
         if v is not None and (len(v) != 4 or not (v[0] < v[2] and v[1] < v[3])):
-            raise ValueError("box must be [xmin, ymin, xmax, ymax] with xmin < xmax, ymin < ymax")
+            raise ValueError("box must be [xmin, ymin, xmax, ymax] with xmin < xmax, ymin < ymax"
+                             " (or [xmin, ymin, zmin, xmax, ymax, zmax] in 3-D)")
         return v
+
+    @field_validator("polyhedron")
+    @classmethod
+    def _polyhedron(cls, v):
+        if v is not None and (len(v) < 4 or any(len(p) != 3 for p in v)):
+            raise ValueError("polyhedron must be a list of at least 4 [x, y, z] vertices")
+        return v
+
+    def geometry3d(self, where: str):
+        """The 3-D shape (:class:`bbt.engine.environment3d.Polyhedron`): a 6-number box or
+        the convex hull of ``polyhedron`` vertices."""
+        from bbt.engine.environment import EnvironmentSpecError
+        from bbt.engine.environment3d import box3, polyhedron
+
+        given = [k for k in ("box", "polygon", "polyhedron") if getattr(self, k) is not None]
+        if len(given) != 1 or given[0] == "polygon":
+            raise ProblemError(where, "in a 3-D workspace give exactly one of box = [xmin, "
+                                      "ymin, zmin, xmax, ymax, zmax] or polyhedron = "
+                                      "[[x, y, z], ...]")
+        if self.box is not None and len(self.box) != 6:
+            raise ProblemError(where + ".box", "a 3-D box needs 6 numbers [xmin, ymin, zmin, "
+                                               "xmax, ymax, zmax]")
+        try:
+            return box3(*self.box) if self.box is not None else polyhedron(self.polyhedron)
+        except EnvironmentSpecError as exc:
+            raise ProblemError(where, str(exc)) from None
 
     @field_validator("polygon")
     @classmethod
@@ -61,9 +94,14 @@ class Shape(_Strict):
     def geometry(self, where: str):
         from bbt.engine.environment import box, polygon
 
+        if self.polyhedron is not None:
+            raise ProblemError(where, "polyhedron needs a 3-D workspace (bounds with 3 rows)")
         if (self.box is None) == (self.polygon is None):
             raise ProblemError(where, "give exactly one of box = [...] or polygon = [[x, y], ...]")
         if self.box is not None:
+            if len(self.box) != 4:
+                raise ProblemError(where + ".box", "a 2-D box needs 4 numbers [xmin, ymin, "
+                                                   "xmax, ymax]")
             return box(*self.box)
         g = polygon(self.polygon)
         if not g.is_valid or g.area <= 0:
@@ -125,8 +163,9 @@ class EnvironmentCfg(_Strict):
     @field_validator("bounds")
     @classmethod
     def _bounds(cls, v):
-        if len(v) != 2 or any(len(r) != 2 or not r[0] < r[1] for r in v):
-            raise ValueError("bounds must be [[xmin, xmax], [ymin, ymax]] with min < max")
+        if len(v) not in (2, 3) or any(len(r) != 2 or not r[0] < r[1] for r in v):
+            raise ValueError("bounds must be [[xmin, xmax], [ymin, ymax]] (or, in 3-D, "
+                             "[[xmin, xmax], [ymin, ymax], [zmin, zmax]]) with min < max")
         return v
 
 
@@ -333,9 +372,19 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
 
     model = _build_model(cfg)
     n, m = model.n, model.m
-    obstacles = [o.geometry(f"environment.obstacles[{i}]")
+    space3d = len(cfg.environment.bounds) == 3
+    if space3d:
+        from bbt.engine.environment3d import Environment3D as Environment  # noqa: F811
+    if len(model.position) != len(cfg.environment.bounds):
+        raise ProblemError("environment.bounds",
+                           f"{len(cfg.environment.bounds)} rows, but the model's position has "
+                           f"{len(model.position)} coordinates (a 3-D workspace needs e.g. "
+                           "model.dims = 3, or position = [\"x\", \"y\", \"z\"])")
+    shape = (lambda s, where: s.geometry3d(where)) if space3d else (
+        lambda s, where: s.geometry(where))
+    obstacles = [shape(o, f"environment.obstacles[{i}]")
                  for i, o in enumerate(cfg.environment.obstacles)]
-    regions = [(r.geometry(f"sensing.regions[{i}]"),
+    regions = [(shape(r, f"sensing.regions[{i}]"),
                 _std_or_var(f"sensing.regions[{i}]", r.noise_std, r.noise_var))
                for i, r in enumerate(cfg.sensing.regions)]
     default_std = _std_or_var("sensing", cfg.sensing.noise_std, cfg.sensing.noise_var, 1.0)
@@ -345,7 +394,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     except ValueError as exc:
         raise ProblemError("environment", str(exc)) from None
     if cfg.robot.radius > 0:
-        if len(model.position) != 2:
+        if len(model.position) not in (2, 3):
             raise ProblemError("robot.radius", "a footprint needs a 2-D workspace")
         try:
             env = env.for_robot_radius(cfg.robot.radius)
@@ -358,7 +407,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
         name=cfg.name, model=model, environment=env, x0=np.asarray(cfg.start.state, float),
         P0=P0, Pt0=Pt0, goal=Goal(
             state=np.asarray(cfg.goal.state, float),
-            region=cfg.goal.region.geometry("goal.region") if cfg.goal.region else None,
+            region=shape(cfg.goal.region, "goal.region") if cfg.goal.region else None,
             probability=cfg.goal.probability,
             max_cov=(_matrix("goal.max_cov", cfg.goal.max_cov, n)
                      if cfg.goal.max_cov is not None else None)),

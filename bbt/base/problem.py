@@ -108,12 +108,16 @@ class Problem:
             raise ProblemError("goal.probability",
                                f"must lie strictly between 0 and 1, got {goal.probability}")
         if goal.region is not None:
-            import shapely
+            gp = g[list(self.model.position)]
+            if hasattr(goal.region, "contains") and len(gp) == 3:    # a 3-D Polyhedron
+                inside = bool(goal.region.contains(gp, 1e-12 * max(1.0, np.abs(gp).max())))
+            else:
+                import shapely
 
-            px, py = g[list(self.model.position)]
-            if not shapely.intersects_xy(goal.region, px, py):
+                inside = bool(shapely.intersects_xy(goal.region, gp[0], gp[1]))
+            if not inside:
                 raise ProblemError("goal.region", "does not contain the goal position "
-                                   f"{[float(px), float(py)]}")
+                                   f"{[float(v) for v in gp]}")
         max_cov = None
         if goal.max_cov is not None:
             max_cov = check_covariance("goal.max_cov", goal.max_cov, n)
@@ -134,8 +138,8 @@ class Problem:
         pos = list(self.model.position)
         for nm, x in (("start.state", x0), ("goal.state", g)):
             p = x[pos]
-            (xmin, xmax), (ymin, ymax) = env.bounds
-            if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
+            bnd = np.asarray(env.bounds, dtype=float)
+            if not bool(np.all((bnd[:, 0] <= p) & (p <= bnd[:, 1]))):
                 if env.robot_radius > 0:
                     raise ProblemError(nm, f"position {p.tolist()}: the robot (radius "
                                        f"{env.robot_radius:g}) does not fit inside the bounds "

@@ -43,8 +43,8 @@ def goal_constraint(problem, method) -> GoalConstraint:
 
     goal = problem.goal
     analytic = method.chance == "gaussian_bound"
-    if analytic and goal.region is not None and not goal.region.equals(
-            goal.region.convex_hull):
+    if analytic and goal.region is not None and not _is_polyhedron(goal.region) and not \
+            goal.region.equals(goal.region.convex_hull):
         raise ProblemError("goal.region", "must be convex with chance.method = "
                            "'gaussian_bound'")
     mc = CHANCE.validate("monte_carlo", {k: v for k, v in method.chance_params.items()
@@ -58,6 +58,13 @@ def goal_constraint(problem, method) -> GoalConstraint:
                           method="gaussian_bound" if analytic else "monte_carlo",
                           samples=samples, seed=mc["seed"],
                           position=tuple(problem.model.position))
+
+
+def _is_polyhedron(region) -> bool:
+    """A 3-D region (:class:`bbt.engine.environment3d.Polyhedron`, convex by construction)."""
+    from bbt.engine.environment3d import Polyhedron
+
+    return isinstance(region, Polyhedron)
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,12 +82,15 @@ class GoalConstraint:
     method: str = "monte_carlo"
     samples: int = 1000
     seed: int = 0
-    position: tuple[int, int] = (0, 1)
+    position: tuple[int, ...] = (0, 1)
 
     def __post_init__(self) -> None:
-        z = np.random.default_rng(self.seed + 7919).standard_normal((self.samples, 2))
+        z = np.random.default_rng(self.seed + 7919).standard_normal(
+            (self.samples, len(self.position)))
         object.__setattr__(self, "_z", z)
-        if self.region is not None:
+        if self.region is not None and _is_polyhedron(self.region):
+            object.__setattr__(self, "_hp", (self.region.a, self.region.b))
+        elif self.region is not None:
             object.__setattr__(self, "_hp", convex_halfplanes(self.region))
             shapely.prepare(self.region)
 
@@ -104,6 +114,9 @@ class GoalConstraint:
         w, V = np.linalg.eigh(0.5 * (S + S.T))
         L = V * np.sqrt(np.clip(w, 0, None))
         pts = mu + self._z @ L.T
+        if _is_polyhedron(self.region):
+            tol = 1e-12 * max(1.0, float(np.abs(mu).max()))
+            return float(np.mean(self.region.contains(pts, tol)))
         return float(np.mean(shapely.contains_xy(self.region, pts[:, 0], pts[:, 1])
                              | shapely.intersects_xy(self.region.boundary, pts[:, 0],
                                                      pts[:, 1])))

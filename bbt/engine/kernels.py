@@ -601,3 +601,274 @@ def warm_up() -> None:
     _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)
+
+
+# ------------------------------------------------------------------ 3-D workspaces
+def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, gen_start,
+                     gen_a, gen_b, tol):  # pragma: no cover - compiled
+    """The 3-D twin of :func:`_mc_tail_counts`: per step ``s``, how many of the norm-sorted
+    samples ``zs[start[s]:]`` put ``mu[s] + L[s] z`` in collision (outside or on the bounds
+    ``lo``/``hi``, in a box of ``boxes`` (B, 6), or in a convex polyhedron of the stacked
+    faces ``gen_a``/``gen_b``), counting up to ``limit[s]``; and the points tested.  Only
+    the obstacles whose bounding box meets the cube ``mu[s] +- reach[s]`` are tested (every
+    sample lies in it)."""
+    S = mu.shape[0]
+    N = zs.shape[0]
+    hits = np.zeros(S, dtype=np.int64)
+    tested = np.zeros(S, dtype=np.int64)
+    nb = boxes.shape[0]
+    ng = gen_bbox.shape[0]
+    near_b = np.empty(nb, dtype=np.int64)
+    near_g = np.empty(ng, dtype=np.int64)
+    p = np.empty(3)
+    for s in range(S):
+        r = reach[s]
+        kb = 0
+        for j in range(nb):
+            ok = True
+            for a in range(3):
+                if boxes[j, a] > mu[s, a] + r or boxes[j, 3 + a] < mu[s, a] - r:
+                    ok = False
+            if ok:
+                near_b[kb] = j
+                kb += 1
+        kg = 0
+        for j in range(ng):
+            ok = True
+            for a in range(3):
+                if gen_bbox[j, a] > mu[s, a] + r or gen_bbox[j, 3 + a] < mu[s, a] - r:
+                    ok = False
+            if ok:
+                near_g[kg] = j
+                kg += 1
+        h = 0
+        t = 0
+        for i in range(start[s], N):
+            t += 1
+            for a in range(3):
+                p[a] = mu[s, a] + ((L[s, a, 0] * zs[i, 0] + L[s, a, 1] * zs[i, 1])
+                                   + L[s, a, 2] * zs[i, 2])
+            hit = False
+            for a in range(3):
+                if not (p[a] > lo[a] and p[a] < hi[a]):
+                    hit = True
+            if not hit:
+                for q in range(kb):
+                    j = near_b[q]
+                    inside = True
+                    for a in range(3):
+                        if p[a] < boxes[j, a] or p[a] > boxes[j, 3 + a]:
+                            inside = False
+                    if inside:
+                        hit = True
+                        break
+            if not hit:
+                for q in range(kg):
+                    j = near_g[q]
+                    inside = True
+                    for f in range(gen_start[j], gen_start[j + 1]):
+                        v = (gen_a[f, 0] * p[0] + gen_a[f, 1] * p[1]) + gen_a[f, 2] * p[2]
+                        if v - gen_b[f] > tol:
+                            inside = False
+                            break
+                    if inside:
+                        hit = True
+                        break
+            if hit:
+                h += 1
+                if h >= limit[s]:
+                    break
+        hits[s] = h
+        tested[s] = t
+    return hits, tested
+
+
+_mc_tail_counts3_jit = _njit(_mc_tail_counts3)
+
+
+def mc_tail_counts3(env, mu, L, reach, start, limit, zs):
+    """Compiled 3-D Monte Carlo ``(hit counts, points tested)`` per step for an
+    :class:`~bbt.engine.environment3d.Environment3D`, or None (Numba unavailable / the
+    NumPy twin selected)."""
+    if _off() or _mc_tail_counts3_jit is None:
+        return None
+    geo = getattr(env, "_kernel_geometry3", None)
+    if geo is None:
+        boxes = np.ascontiguousarray(env._obs_bbox[env._box_idx], dtype=float).reshape(-1, 6)
+        gens = [env.obstacles[i] for i in env._gen_idx]
+        gen_bbox = np.ascontiguousarray(np.array([o.bbox for o in gens]).reshape(-1, 6))
+        gen_start = np.cumsum([0] + [len(o.b) for o in gens]).astype(np.int64)
+        gen_a = np.ascontiguousarray(np.concatenate([o.a for o in gens]) if gens
+                                     else np.zeros((0, 3)))
+        gen_b = np.ascontiguousarray(np.concatenate([o.b for o in gens]) if gens
+                                     else np.zeros(0))
+        geo = (np.ascontiguousarray(env._lo), np.ascontiguousarray(env._hi), boxes, gen_bbox,
+               gen_start, gen_a, gen_b, float(env.tolerance))
+        env._kernel_geometry3 = geo
+    return _mc_tail_counts3_jit(np.ascontiguousarray(mu, dtype=float),
+                                np.ascontiguousarray(L, dtype=float),
+                                np.ascontiguousarray(reach, dtype=float),
+                                np.asarray(start, dtype=np.int64),
+                                np.asarray(limit, dtype=np.int64), zs, *geo)
+
+
+def _lam_max3(S):  # pragma: no cover - compiled (and called by the NumPy path)
+    """Largest eigenvalue of a symmetric 3x3 matrix (symmetrised), in closed form (the
+    trigonometric solution of the characteristic cubic, Smith 1961)."""
+    a00, a11, a22 = S[0, 0], S[1, 1], S[2, 2]
+    a01 = 0.5 * (S[0, 1] + S[1, 0])
+    a02 = 0.5 * (S[0, 2] + S[2, 0])
+    a12 = 0.5 * (S[1, 2] + S[2, 1])
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    if not (p2 > 0.0):
+        return q
+    p = np.sqrt(p2 / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02))
+    r = det / (2.0 * p * p * p)
+    r = min(max(r, -1.0), 1.0)
+    return q + 2.0 * p * np.cos(np.arccos(r) / 3.0)
+
+
+_lam_max3_jit = None if numba is None else numba.njit(inline="always")(_lam_max3)
+
+def _propagate_core3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                     A, Acl, GG, KRK, n, tv):  # pragma: no cover - compiled
+    """:func:`_propagate_core` for a 3-D position marginal ``marg`` (3 state indices):
+    the (N, Tmax + 1, 3, 3) marginal covariances and the sensing margin's
+    ``lambda_max`` of a 3x3 block by :func:`_lam_max3` (the NumPy path's formula)."""
+    N = P0.shape[0]
+    Tmax = noise_var.shape[1] - 1
+    P_end = np.empty((N, n, n))
+    Pt_end = np.empty((N, n, n))
+    fb = np.zeros(N)
+    pcov = np.zeros((N, Tmax + 1, 3, 3))
+    Sm = np.empty((3, 3))
+    Pt = np.empty((n, n))
+    Ph = np.empty((n, n))
+    tmp = np.empty((n, n))
+    Pm = np.empty((n, n))
+    M = np.empty((n, n))
+    L = np.empty((n, n))
+    X = np.empty((n, n))
+    zero = np.zeros((n, n))
+    for i in range(N):
+        for a in range(n):
+            for b in range(n):
+                Pt[a, b] = Pt0[i, a, b]
+                Ph[a, b] = P0[i, a, b] - Pt0[i, a, b]
+        failed = False
+        for k in range(T[i]):
+            if tv:
+                Ak, Aclk, GGk, KRKk = A[i, k], Acl[i, k], GG[i, k], KRK[i, k]
+            else:
+                Ak, Aclk, GGk, KRKk = A[0, 0], Acl[0, 0], GG[0, 0], KRK[0, 0]
+            c = 0.0
+            for a in range(n):
+                for b in range(n):
+                    c += Ph[a, b] * KRKk[b, a]
+            fb[i] += c
+            _congruence_jit(Ak, Pt, GGk, tmp, Pm, n)        # Pm = A P~ A' + G G'
+            _congruence_jit(Aclk, Ph, zero, tmp, M, n)      # M = Acl P^ Acl'
+            var = noise_var[i, k + 1]
+            if use_margin:
+                for a in range(3):
+                    for b in range(3):
+                        Sm[a, b] = M[marg[a], marg[b]] + Pm[marg[a], marg[b]]
+                lam = _lam_max3_jit(Sm)
+                if not (depth[i, k + 1] >= margin_sigma * np.sqrt(lam)):
+                    var = out_var[i]
+            # Cholesky of S = Pm + var I (lower L)
+            for a in range(n):
+                for b in range(a + 1):
+                    s = Pm[a, b] + (var if a == b else 0.0)
+                    for q in range(b):
+                        s -= L[a, q] * L[b, q]
+                    if a == b:
+                        if not (s > 0.0):
+                            failed = True
+                            break
+                        L[a, a] = np.sqrt(s)
+                    else:
+                        L[a, b] = s / L[b, b]
+                if failed:
+                    break
+            if failed:
+                break
+            # X = S^-1 Pm: forward then backward substitution, column by column
+            for col in range(n):
+                for a in range(n):
+                    s = Pm[a, col]
+                    for q in range(a):
+                        s -= L[a, q] * X[q, col]
+                    X[a, col] = s / L[a, a]
+                for a in range(n - 1, -1, -1):
+                    s = X[a, col]
+                    for q in range(a + 1, n):
+                        s -= L[q, a] * X[q, col]
+                    X[a, col] = s / L[a, a]
+            for a in range(n):
+                for b in range(n):
+                    tmp[a, b] = 0.5 * (var * X[a, b] + var * X[b, a])   # P~+
+            for a in range(n):
+                for b in range(n):
+                    Pt[a, b] = tmp[a, b]
+            for a in range(n):
+                for b in range(n):
+                    tmp[a, b] = M[a, b] + (Pm[a, b] - Pt[a, b])
+            for a in range(n):
+                for b in range(n):
+                    Ph[a, b] = 0.5 * (tmp[a, b] + tmp[b, a])
+            for a in range(3):
+                for b in range(3):
+                    pcov[i, k + 1, a, b] = Ph[marg[a], marg[b]] + Pt[marg[a], marg[b]]
+        for a in range(n):
+            for b in range(n):
+                if failed:
+                    P_end[i, a, b] = np.nan
+                    Pt_end[i, a, b] = np.nan
+                else:
+                    P_end[i, a, b] = Ph[a, b] + Pt[a, b]
+                    Pt_end[i, a, b] = Pt[a, b]
+    return P_end, Pt_end, fb, pcov
+
+
+_propagate_core3_jit = (None if numba is None
+                        else numba.njit(inline="always")(_propagate_core3))
+
+
+def _propagate3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                A, Acl, GG, KRK, tv):  # pragma: no cover - compiled
+    return _propagate_core3_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                                use_margin, marg, A, Acl, GG, KRK, P0.shape[1], tv)
+
+
+_propagate3_jit = _njit(_propagate3)
+
+
+def propagate_marginal3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, marg,
+                        A, Acl, GG, KRK, tv: bool):
+    """Compiled recursion (constant ``(n, n)`` matrices, or ``(N, Tmax, n, n)`` stacks when
+    ``tv``) with a 3-D position marginal ``marg``, or None without Numba."""
+    if _off() or _propagate3_jit is None:
+        return None
+    N, n = P0.shape[0], P0.shape[1]
+    if not tv:
+        A, Acl, GG, KRK = (np.asarray(X, dtype=float).reshape(1, 1, n, n)
+                           for X in (A, Acl, GG, KRK))
+    use_margin = depth is not None
+    if depth is None:
+        depth = np.zeros((N, noise_var.shape[1]))
+        out_var = np.zeros(N)
+    return _propagate3_jit(
+        np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
+        np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
+        np.ascontiguousarray(depth, dtype=float),
+        np.ascontiguousarray(out_var, dtype=float).reshape(N), float(margin_sigma),
+        bool(use_margin), np.asarray(marg, dtype=np.int64),
+        np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
+        np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float),
+        bool(tv))

@@ -122,6 +122,10 @@ class Propagator:
         self.dtR = model.dt * self.R        # the feedback-cost weight, see module docstring
         self.chance = chance
         self.pos = list(model.position)
+        #: indices of the chance constraint's marginal (the workspace position; a footprint
+        #: with a heading appends the heading).  The sensing margin's trust rule uses the
+        #: first ``len(model.position)`` of them.
+        self.marg = list(model.position)
         self.GG = model.G @ model.G.T
         self.C = np.asarray(model.C, dtype=float)
         self.n = model.n
@@ -156,11 +160,23 @@ def _lam_max2(S: np.ndarray) -> np.ndarray:
     return 0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b)
 
 
+def _lam_max(S: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue of stacked symmetric d x d matrices: closed form for d = 2
+    (:func:`_lam_max2`), ``eigvalsh`` otherwise."""
+    if S.shape[-1] == 2:
+        return _lam_max2(S)
+    if S.shape[-1] == 3:    # the compiled 3-D kernel's closed form, element by element
+        flat = S.reshape(-1, 3, 3)
+        out = np.array([_kernels._lam_max3(X) for X in flat], dtype=float)
+        return out.reshape(S.shape[:-2])
+    return np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, -1, -2)))[..., -1]
+
+
 def sensing_variance(prop, edge: EdgeData, k: int, P_prior: np.ndarray) -> float:
     """Sensing variance assumed at step ``k`` of ``edge`` given the state covariance."""
     if prop.margin_sigma > 0 and edge.depth is not None:
         ix = np.ix_(prop.pos, prop.pos)
-        lam = float(_lam_max2(P_prior[ix]))
+        lam = float(_lam_max(P_prior[ix]))
         if edge.depth[k] < prop.margin_sigma * np.sqrt(max(lam, 0.0)):
             return float(edge.out_var)
     return float(edge.noise_var[k])
@@ -192,7 +208,7 @@ def propagate_batch(
 
     # Stacked per-step data, padded to Tmax.
     noise_var = np.zeros((N, Tmax + 1))
-    pos = np.zeros((N, Tmax + 1, 2))
+    pos = np.zeros((N, Tmax + 1, len(prop.pos)))
     clear = np.full((N, Tmax + 1), np.inf)
     margin = prop.margin_sigma > 0 and all(e.depth is not None for e in sorted_edges)
     if margin:
@@ -249,23 +265,33 @@ def propagate_batch(
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
     compiled = None
-    if not tv and c_is_identity and len(prop.pos) == 2:
+    marg = prop.marg
+    d = len(marg)
+    planar = len(prop.pos) == 2 and marg == prop.pos   # the compiled kernels' case
+    if not tv and c_is_identity and planar:
         compiled = _kernels.propagate_time_invariant(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
             A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
-    elif tv and c_is_identity and len(prop.pos) == 2:
+    elif tv and c_is_identity and planar:
         compiled = _kernels.propagate_time_varying(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK)
+    elif c_is_identity and d == 3 and len(prop.pos) == 3 and marg == prop.pos:
+        compiled = _kernels.propagate_marginal3(
+            Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
+            out_var if margin else None, prop.margin_sigma, marg,
+            A if tv else A_c, Acl if tv else Acl_c, GG if tv else prop.GG,
+            KRK if tv else Kc.T @ R @ Kc, tv)
     ix = np.ix_(prop.pos, prop.pos)
+    ixm = np.ix_(marg, marg)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
         steps = int(Ts_sorted.sum())
         Tmax_loop = 0
     else:
-        pcov = np.zeros((N, Tmax + 1, 2, 2))
+        pcov = np.zeros((N, Tmax + 1, d, d))
         fb_cost = np.zeros(N)
         steps = 0
         Tmax_loop = Tmax
@@ -291,7 +317,7 @@ def propagate_batch(
         if margin:
             # P_{k+1} = Acl P^ Acl' + Pm is known before the update: trust the region only
             # where the nominal is margin_sigma standard deviations inside it.
-            lam = _lam_max2((AclPhAcl + Pm)[(slice(None), *ix)])
+            lam = _lam_max((AclPhAcl + Pm)[(slice(None), *ix)])
             trust = depth[:a, k + 1] >= prop.margin_sigma * np.sqrt(lam)
             var = np.where(trust[:, None, None], var, out_var[:a])
         if c_is_identity:
@@ -306,7 +332,7 @@ def propagate_batch(
             Pt_new = _sym(Pm - LCPm)
         Pt[:a] = Pt_new
         Ph[:a] = _sym(AclPhAcl + LCPm)
-        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ix)]
+        pcov[:a, k + 1] = (Ph[:a] + Pt[:a])[(slice(None), *ixm)]
     if compiled is None:
         P_end = Ph + Pt
     finite = np.isfinite(P_end).all(axis=(1, 2)) & np.isfinite(Pt).all(axis=(1, 2))
@@ -372,7 +398,7 @@ def propagate_reference(
         Pt[k + 1] = (np.eye(n) - Lk @ C) @ Pm
         Ph[k + 1] = Acl @ Ph[k] @ Acl.T + Lk @ C @ Pm
         P[k + 1] = Ph[k + 1] + Pt[k + 1]
-    ix = np.ix_(prop.pos, prop.pos)
+    ix = np.ix_(prop.marg, prop.marg)
     probs = np.zeros(T + 1)
     if T > 0:
         probs[1:] = prop.chance.probabilities(

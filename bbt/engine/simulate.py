@@ -279,7 +279,9 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
     emp_t = np.einsum("rki,rkj->kij", ee, ee) / max(runs - 1, 1)
     goal = problem.goal
     inside = None
-    if goal.region is not None:
+    if goal.region is not None and len(pos) == 3:      # a 3-D Polyhedron (closed)
+        inside = goal.region.contains(traj[:, -1, pos], env.tolerance)
+    elif goal.region is not None:
         import shapely
 
         px, py = traj[:, -1, pos[0]], traj[:, -1, pos[1]]

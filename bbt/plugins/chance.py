@@ -51,18 +51,19 @@ def _check_delta(delta: float) -> float:
 
 
 def _check_inputs(
-    means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None
+    means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None, dim: int = 2
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     mu = np.asarray(means, dtype=float)
     if mu.ndim == 1:
         mu = mu.reshape(1, -1)
-    if mu.ndim != 2 or mu.shape[1] != 2:
-        raise ValueError(f"means must have shape (S, 2), got {np.shape(means)}")
+    if mu.ndim != 2 or mu.shape[1] != dim:
+        raise ValueError(f"means must have shape (S, {dim}), got {np.shape(means)}")
     sig = np.asarray(covs, dtype=float)
     if sig.ndim == 2:
-        sig = sig.reshape(1, 2, 2) if sig.shape == (2, 2) else sig
-    if sig.shape != (mu.shape[0], 2, 2):
-        raise ValueError(f"covs must have shape ({mu.shape[0]}, 2, 2), got {np.shape(covs)}")
+        sig = sig.reshape(1, dim, dim) if sig.shape == (dim, dim) else sig
+    if sig.shape != (mu.shape[0], dim, dim):
+        raise ValueError(f"covs must have shape ({mu.shape[0]}, {dim}, {dim}), "
+                         f"got {np.shape(covs)}")
     if not (np.isfinite(mu).all() and np.isfinite(sig).all()):
         raise ValueError("means and covs must be finite")
     clr = None
@@ -168,7 +169,9 @@ class MonteCarloChance:
             raise ParameterError(f"samples must be an integer >= 1, got {samples!r}")
         self.samples = int(samples)
         self.seed = seed
-        z = np.random.default_rng(seed).standard_normal((self.samples, 2))
+        #: the workspace dimension d (2, or 3 for an Environment3D): the draws are N(0, I_d)
+        self.dim = int(getattr(environment, "dim", 2))
+        z = np.random.default_rng(seed).standard_normal((self.samples, self.dim))
         z.setflags(write=False)
         self.z = z
         norms = np.sqrt(np.einsum("ij,ij->i", z, z))
@@ -179,12 +182,16 @@ class MonteCarloChance:
         # The sample sorted by norm: the samples that can collide at a step are a tail of it.
         self._z0 = np.ascontiguousarray(z[order, 0])
         self._z1 = np.ascontiguousarray(z[order, 1])
+        self._zs = np.ascontiguousarray(z[order])
 
     def __repr__(self) -> str:
         return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
 
     def skip_mask(self, covs: np.ndarray, clearance: np.ndarray) -> np.ndarray:
         """(S,) bool: steps that provably have no sample in collision."""
+        if self.dim != 2:
+            _, lam = _factor_nd(np.asarray(covs, dtype=float))
+            return self._skip_nd(lam, np.asarray(clearance, dtype=float))
         l11, l21, l22 = chol2(np.asarray(covs, dtype=float))
         return self._skip(l11, l21, l22, np.asarray(clearance, dtype=float))
 
@@ -242,6 +249,8 @@ class MonteCarloChance:
         (S,) float ndarray
             Multiples of ``1 / samples``.
         """
+        if self.dim != 2:
+            return self._probabilities_nd(means, covs, clearance, decide)
         mu, sig, clr = _check_inputs(means, covs, clearance)
         S = mu.shape[0]
         prob = np.zeros(S)
@@ -294,11 +303,92 @@ class MonteCarloChance:
         prob[todo] = np.minimum(np.bincount(step[hits], minlength=todo.size), limit) / N
         return prob
 
+    # ------------------------------------------------------------------ d-dimensional path
+    def _skip_nd(self, lam: np.ndarray, clearance: np.ndarray) -> np.ndarray:
+        reach = self.radius * np.sqrt(lam) * (1.0 + 1e-9)
+        return clearance > reach + 4.0 * self.environment.tolerance
+
+    def _probabilities_nd(self, means, covs, clearance, decide: bool) -> np.ndarray:
+        """:meth:`probabilities` in ``d != 2`` dimensions: the same estimator, exact skip,
+        norm-sorted tails and early decision, with ``mu + L z`` for a factor ``L L' =
+        Sigma`` from the eigendecomposition (robust to singular covariances) and
+        ``lambda_max`` its largest eigenvalue; points are tested in NumPy."""
+        mu, sig, clr = _check_inputs(means, covs, clearance, self.dim)
+        S = mu.shape[0]
+        prob = np.zeros(S)
+        if S == 0:
+            return prob
+        L, lam = _factor_nd(sig)
+        N = self.samples
+        if clr is None:
+            todo = np.arange(S)
+            start = np.zeros(S, dtype=np.intp)
+        else:
+            todo = np.flatnonzero(~self._skip_nd(lam, clr))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dmin = ((clr[todo] - 4.0 * self.environment.tolerance)
+                        / (np.sqrt(lam[todo]) * (1.0 + 1e-9)))
+            dmin = np.where(np.isnan(dmin), 0.0, dmin)
+            start = np.searchsorted(self._norms, dmin, side="left")
+            if todo.size and decide:
+                sure = N - start < self.delta * N
+                prob[todo[sure]] = (N - start[sure]) / N
+                todo, start = todo[~sure], start[~sure]
+        if todo.size == 0:
+            return prob
+        limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
+        if self.dim == 3:
+            reach = self.radius * np.sqrt(lam[todo]) * (1.0 + 1e-9) + 4.0 * \
+                self.environment.tolerance
+            res = _kernels.mc_tail_counts3(self.environment, mu[todo], L[todo], reach, start,
+                                           np.full(todo.size, limit), self._zs)
+            if res is not None:
+                hits, tested = res
+                self.points_tested += int(tested.sum())
+                prob[todo] = hits / N
+                return prob
+        counts = N - start
+        # test at most ~2^20 points per call
+        ends = np.cumsum(counts)
+        groups = np.searchsorted(ends, np.arange(1 << 20, int(ends[-1]), 1 << 20), side="left")
+        bounds = [0, *(groups + 1).tolist(), todo.size]
+        for g0, g1 in zip(bounds[:-1], bounds[1:], strict=True):
+            if g1 <= g0:
+                continue
+            c = counts[g0:g1]
+            total = int(c.sum())
+            self.points_tested += total
+            if total == 0:
+                continue
+            step = np.repeat(np.arange(g1 - g0), c)
+            offsets = np.cumsum(c) - c
+            zi = np.arange(total) - np.repeat(offsets - start[g0:g1], c)
+            t = todo[g0:g1][step]
+            z = self._zs[zi]
+            Lt = L[t]
+            acc = Lt[:, :, 0] * z[:, 0, None]     # L z summed in the compiled kernel's order
+            for j in range(1, z.shape[1]):
+                acc = acc + Lt[:, :, j] * z[:, j, None]
+            pts = mu[t] + acc
+            hits = self.environment.in_collision(pts)
+            prob[todo[g0:g1]] = np.minimum(np.bincount(step[hits], minlength=g1 - g0),
+                                           limit) / N
+        return prob
+
     def satisfied(
         self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
     ) -> np.ndarray:
         """(S,) bool: ``probabilities(...) < delta``."""
         return self.probabilities(means, covs, clearance) < self.delta
+
+
+def _factor_nd(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For stacked (S, d, d) PSD matrices: ``L`` (S, d, d) with ``L L' = Sigma`` (from the
+    symmetric eigendecomposition, eigenvalues clipped at 0) and ``lambda_max`` (S,)."""
+    sym = 0.5 * (covs + np.swapaxes(covs, -1, -2))
+    w, V = np.linalg.eigh(sym)
+    w = np.maximum(w, 0.0)
+    return V * np.sqrt(w)[:, None, :], w[:, -1]
 
 
 class GaussianBoundChance:
@@ -334,8 +424,9 @@ class GaussianBoundChance:
     def __init__(self, environment: Environment, delta: float) -> None:
         self.environment = environment
         self.delta = _check_delta(delta)
+        self.dim = int(getattr(environment, "dim", 2))
         groups = list(environment.obstacle_halfplanes) + list(environment.wall_halfplanes)
-        self._a = np.concatenate([g[0] for g in groups])  # (F, 2)
+        self._a = np.concatenate([g[0] for g in groups])  # (F, d)
         self._b = np.concatenate([g[1] for g in groups])  # (F,)
         self._start = np.cumsum([0] + [len(g[1]) for g in groups])[:-1]
 
@@ -345,15 +436,18 @@ class GaussianBoundChance:
     def face_probabilities(self, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
         r"""(S, F) matrix of :math:`P(a_j^\top p \le b_j)` over all stacked faces (obstacle
         hulls first, in order, then the four walls)."""
-        mu, sig, _ = _check_inputs(means, covs, None)
+        mu, sig, _ = _check_inputs(means, covs, None, self.dim)
         a, b = self._a, self._b
         d = b[None, :] - mu @ a.T  # (S, F) signed margin b - a.mu
         sym = 0.5 * (sig + np.swapaxes(sig, 1, 2))
-        var = (
-            sym[:, 0, 0, None] * a[:, 0] ** 2
-            + 2.0 * sym[:, 0, 1, None] * a[:, 0] * a[:, 1]
-            + sym[:, 1, 1, None] * a[:, 1] ** 2
-        )
+        if self.dim == 2:
+            var = (
+                sym[:, 0, 0, None] * a[:, 0] ** 2
+                + 2.0 * sym[:, 0, 1, None] * a[:, 0] * a[:, 1]
+                + sym[:, 1, 1, None] * a[:, 1] ** 2
+            )
+        else:
+            var = np.einsum("fi,sij,fj->sf", a, sym, a)
         sd = np.sqrt(np.maximum(var, 0.0))
         pos = sd > 0
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -377,7 +471,7 @@ class GaussianBoundChance:
         -------
         (S,) float ndarray in [0, 1]
         """
-        mu, sig, _ = _check_inputs(means, covs, clearance)
+        mu, sig, _ = _check_inputs(means, covs, clearance, self.dim)
         if mu.shape[0] == 0:
             return np.zeros(0)
         face = self.face_probabilities(mu, sig)

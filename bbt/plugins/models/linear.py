@@ -84,22 +84,31 @@ class LinearModel:
 
 
 def double_integrator(
-    dt: float = 0.1, process_std: tuple[float, ...] = (0.03, 0.03, 0.02, 0.02)
+    dt: float = 0.1, process_std: tuple[float, ...] | None = None, dims: int = 2
 ) -> LinearModel:
-    """The paper's 2-D double integrator: state (px, py, vx, vy), control (ax, ay).
+    """The paper's double integrator in ``dims`` = 2 or 3 dimensions.
 
-    ``G = sqrt(dt) diag(process_std)`` and ``C = I_4`` as in Zheng & Tsiotras, Sec. V-A.
+    2-D: state (px, py, vx, vy), control (ax, ay) (Zheng & Tsiotras, Sec. V-A); 3-D: state
+    (x, y, z, vx, vy, vz), control (ax, ay, az).  ``G = sqrt(dt) diag(process_std)`` and
+    ``C = I``; ``process_std`` defaults to 0.03 per position and 0.02 per velocity
+    (the paper's ``[0.03, 0.03, 0.02, 0.02]`` in 2-D).
     """
-    if len(process_std) != 4:
-        raise ModelError("process_std", f"double_integrator needs 4 values, got "
+    if dims not in (2, 3):
+        raise ModelError("dims", f"double_integrator needs dims = 2 or 3, got {dims}")
+    d = int(dims)
+    if process_std is None:
+        process_std = (0.03,) * d + (0.02,) * d
+    if len(process_std) != 2 * d:
+        raise ModelError("process_std", f"double_integrator needs {2 * d} values, got "
                                         f"{len(process_std)}")
-    A = np.eye(4)
-    A[0, 2] = A[1, 3] = dt
-    B = np.array([[dt * dt / 2, 0.0], [0.0, dt * dt / 2], [dt, 0.0], [0.0, dt]])
+    A = np.eye(2 * d)
+    A[:d, d:] = dt * np.eye(d)
+    B = np.vstack([dt * dt / 2 * np.eye(d), dt * np.eye(d)])
     G = np.sqrt(dt) * np.diag(np.asarray(process_std, dtype=float))
+    names = (("px", "py", "vx", "vy") if d == 2 else ("x", "y", "z", "vx", "vy", "vz"))
     return LinearModel(
-        A=A, B=B, G=G, C=np.eye(4), dt=dt, position=(0, 1),
-        state_names=("px", "py", "vx", "vy"), control_names=("ax", "ay"),
+        A=A, B=B, G=G, C=np.eye(2 * d), dt=dt, position=tuple(range(d)),
+        state_names=names, control_names=("ax", "ay", "az")[:d],
         name="double_integrator",
     )
 
@@ -108,7 +117,10 @@ def single_integrator(
     dt: float = 0.1, process_std: tuple[float, ...] | None = None, dims: int | None = None
 ) -> LinearModel:
     """A point robot ``x+ = x + u dt`` in ``dims`` dimensions (default: as many as
-    ``process_std`` has, else 2); ``process_std`` defaults to 0.03 per dimension."""
+    ``process_std`` has, else 2); ``process_std`` defaults to 0.03 per dimension.
+
+    ``dims = 3`` is a point in a 3-D workspace (position ``(x0, x1, x2)``); with 2 or more
+    than 3 dimensions the workspace position is ``(x0, x1)``."""
     d = dims if dims is not None else (len(process_std) if process_std is not None else 2)
     if d < 2:
         raise ModelError("dims", "single_integrator needs at least 2 dimensions (x, y)")
@@ -119,7 +131,7 @@ def single_integrator(
                                         f"got {len(process_std)}")
     return LinearModel(
         A=np.eye(d), B=dt * np.eye(d), G=np.sqrt(dt) * np.diag(np.asarray(process_std, float)),
-        C=np.eye(d), dt=dt, position=(0, 1),
+        C=np.eye(d), dt=dt, position=(0, 1, 2) if d == 3 else (0, 1),
         state_names=tuple(f"x{i}" for i in range(d)),
         control_names=tuple(f"u{i}" for i in range(d)), name="single_integrator",
     )
@@ -128,7 +140,11 @@ def single_integrator(
 _DT = Param("dt", "float", 0.1, "time step in seconds", gt=0)
 _STD = "process noise standard deviations per state, per sqrt(second): G = sqrt(dt) diag(.)"
 double_integrator.params = (
-    _DT, Param("process_std", "vector", [0.03, 0.03, 0.02, 0.02], _STD, ge=0))
+    _DT, Param("process_std", "vector", None, _STD, ge=0,
+               derived="0.03 per position, 0.02 per velocity ([0.03, 0.03, 0.02, 0.02] "
+                       "in 2-D)"),
+    Param("dims", "int", 2, "workspace dimensions: 2 (px, py, vx, vy) or 3 (x, y, z, vx, "
+          "vy, vz)", ge=2, le=3))
 single_integrator.params = (
     _DT, Param("process_std", "vector", None, _STD, ge=0, derived="0.03 per dimension"),
     Param("dims", "int", None, "number of dimensions", ge=2,
