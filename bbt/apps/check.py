@@ -473,61 +473,10 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
         add(Finding("ok", code, f"{name} {_fmt(p)} is inside the bounds and free "
                     f"(clearance {c:.3g})"))
 
-    # -- information regions ------------------------------------------------------------
-    free = _free_space(env)
-    comp = _component(free, x0p)
-    (bx0, bx1), (by0, by1) = env.bounds
-    bbox = shapely.box(bx0, by0, bx1, by1)
-    union = shapely.union_all(env.obstacles) if env.obstacles else None
-    usable = []
-    for i, (geom, std) in enumerate(env.regions):
-        where = f"sensing.regions[{i}] (noise_std {std:g})"
-        if geom.intersection(bbox).area <= 0:
-            add(Finding("warn", "region_outside", f"{where} lies outside the bounds: it "
-                        "gives no information"))
-            continue
-        if union is not None and geom.intersection(bbox).difference(union).area <= 0:
-            add(Finding("warn", "region_in_obstacle", f"{where} lies inside obstacles: it "
-                        "gives no information"))
-            continue
-        if std >= env.default_noise_std:
-            add(Finding("warn", "region_useless", f"{where} is no more precise than the "
-                        f"default sensing.noise_std {env.default_noise_std:g}"))
-            continue
-        if comp is not None and geom.intersection(comp).area <= 0:
-            add(Finding("warn", "region_unreachable", f"{where} cannot be reached from the "
-                        "start"))
-            continue
-        usable.append(std)
-    if env.regions and usable:
-        add(Finding("ok", "regions", f"{len(usable)} of {len(env.regions)} information "
-                    f"region(s) usable, best noise_std {min(usable):g} (default "
-                    f"{env.default_noise_std:g})"))
-    best_std = min([env.default_noise_std, *usable])
-
-    # -- steady states --------------------------------------------------------------------
-    P_noinfo = steady_state_covariance(model, env.default_noise_std)
-    P_best = steady_state_covariance(model, best_std)
-    rep.best_cov = P_best
-
-    # -- geometric path and its narrowest passage ----------------------------------------
-    connected = comp is not None and shapely.intersects_xy(comp, gp[0], gp[1])
-    gpath = grid_widest_path(env, x0p, gp) if connected else None
-    if not connected:
-        add(Finding("block", "path", "no collision-free path at all from the start "
-                    f"{_fmt(x0p)} to the goal {_fmt(gp)}: obstacles and bounds separate them"))
-    elif gpath is None:
-        h = max(np.diff(env.bounds, axis=1).ravel()) / 200.0
-        add(Finding("warn", "path", "start and goal are connected only through a gap "
-                    f"narrower than the probe's grid cell (~{h:.3g}); the belief will hardly "
-                    "pass it"))
+    if getattr(env, "dim", 2) == 3:
+        best_std = _regions_and_path_3d(rep, env, model, x0p, gp, z, delta, s0, ix)
     else:
-        rep.path, rep.narrowest = gpath.points, gpath.narrowest
-        rep.narrowest_clearance = gpath.bottleneck
-        length = float(np.linalg.norm(np.diff(gpath.points, axis=0), axis=1).sum())
-        add(Finding("ok", "path", f"a collision-free path exists (grid path of length "
-                    f"{length:.3g}, cell {gpath.cell:.3g})"))
-        add(_narrow_finding(env, gpath, x0p, gp, z, delta, s0, P_noinfo, P_best, ix))
+        best_std = _regions_and_path_2d(rep, env, model, x0p, gp, z, delta, s0, ix)
 
     # -- the goal belief at best -----------------------------------------------------------
     seq = estimation_sequence(model, problem.Pt0, best_std)
@@ -586,6 +535,199 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
         else:
             add(Finding("ok", "goal_max_cov", "goal.max_cov is within reach at best"))
     return rep
+
+
+def _regions_and_path_2d(rep, env, model, x0p, gp, z, delta, s0, ix) -> float:
+    """The information-region, steady-state, path and narrow-passage probes of a 2-D map
+    (exact free space by shapely); returns the best usable sensing std."""
+    add = rep.findings.append
+    # -- information regions ------------------------------------------------------------
+    free = _free_space(env)
+    comp = _component(free, x0p)
+    (bx0, bx1), (by0, by1) = env.bounds
+    bbox = shapely.box(bx0, by0, bx1, by1)
+    union = shapely.union_all(env.obstacles) if env.obstacles else None
+    usable = []
+    for i, (geom, std) in enumerate(env.regions):
+        where = f"sensing.regions[{i}] (noise_std {std:g})"
+        if geom.intersection(bbox).area <= 0:
+            add(Finding("warn", "region_outside", f"{where} lies outside the bounds: it "
+                        "gives no information"))
+            continue
+        if union is not None and geom.intersection(bbox).difference(union).area <= 0:
+            add(Finding("warn", "region_in_obstacle", f"{where} lies inside obstacles: it "
+                        "gives no information"))
+            continue
+        if std >= env.default_noise_std:
+            add(Finding("warn", "region_useless", f"{where} is no more precise than the "
+                        f"default sensing.noise_std {env.default_noise_std:g}"))
+            continue
+        if comp is not None and geom.intersection(comp).area <= 0:
+            add(Finding("warn", "region_unreachable", f"{where} cannot be reached from the "
+                        "start"))
+            continue
+        usable.append(std)
+    if env.regions and usable:
+        add(Finding("ok", "regions", f"{len(usable)} of {len(env.regions)} information "
+                    f"region(s) usable, best noise_std {min(usable):g} (default "
+                    f"{env.default_noise_std:g})"))
+    best_std = min([env.default_noise_std, *usable])
+
+    # -- steady states --------------------------------------------------------------------
+    P_noinfo = steady_state_covariance(model, env.default_noise_std)
+    P_best = steady_state_covariance(model, best_std)
+    rep.best_cov = P_best
+
+    # -- geometric path and its narrowest passage ----------------------------------------
+    connected = comp is not None and shapely.intersects_xy(comp, gp[0], gp[1])
+    gpath = grid_widest_path(env, x0p, gp) if connected else None
+    if not connected:
+        add(Finding("block", "path", "no collision-free path at all from the start "
+                    f"{_fmt(x0p)} to the goal {_fmt(gp)}: obstacles and bounds separate them"))
+    elif gpath is None:
+        h = max(np.diff(env.bounds, axis=1).ravel()) / 200.0
+        add(Finding("warn", "path", "start and goal are connected only through a gap "
+                    f"narrower than the probe's grid cell (~{h:.3g}); the belief will hardly "
+                    "pass it"))
+    else:
+        rep.path, rep.narrowest = gpath.points, gpath.narrowest
+        rep.narrowest_clearance = gpath.bottleneck
+        length = float(np.linalg.norm(np.diff(gpath.points, axis=0), axis=1).sum())
+        add(Finding("ok", "path", f"a collision-free path exists (grid path of length "
+                    f"{length:.3g}, cell {gpath.cell:.3g})"))
+        add(_narrow_finding(env, gpath, x0p, gp, z, delta, s0, P_noinfo, P_best, ix))
+    return best_std
+
+
+def _voxels(env, max_cells: int):
+    """A conservative voxel grid of a 3-D map: a voxel is free only if it misses every
+    obstacle's bounding box (exact for boxes); centres, free mask and clearances."""
+    lo, hi = env.bounds[:, 0], env.bounds[:, 1]
+    ext = hi - lo
+    h = max(float(ext.max()) / 100.0, float(np.prod(ext) / max_cells) ** (1.0 / 3.0))
+    shape = tuple(max(int(np.ceil(e / h)), 1) for e in ext)
+    cell = ext / np.array(shape)
+    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * cell[i] for i in range(3)]
+    centers = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    free = np.ones(len(centers), dtype=bool)
+    for o in env.obstacles:
+        free &= ~((centers + cell / 2 >= o.bbox[:3]).all(axis=1)
+                  & (centers - cell / 2 <= o.bbox[3:]).all(axis=1))
+    clr = np.where(free, env.clearance(centers), 0.0)
+    return shape, cell, centers, free, clr
+
+
+def _voxel_of(env, point, shape, cell, centers, free) -> int | None:
+    """The free voxel ``point`` reaches by a free straight segment (its own, else the
+    nearest such within two voxels)."""
+    ijk = np.clip(((point - env.bounds[:, 0]) / cell).astype(int), 0, np.array(shape) - 1)
+    cand = []
+    for d in np.ndindex(5, 5, 5):
+        q = ijk + np.array(d) - 2
+        if (q >= 0).all() and (q < np.array(shape)).all():
+            k = int(np.ravel_multi_index(tuple(q), shape))
+            if free[k]:
+                cand.append((float(np.linalg.norm(centers[k] - point)), k))
+    for _, k in sorted(cand):
+        if env.path_free(np.array([point, centers[k]])):
+            return k
+    return None
+
+
+def voxel_widest_path(env, start, goal, max_cells: int = 200_000) -> GridPath | None:
+    """:func:`grid_widest_path` on the 6-connected voxel grid of a 3-D map (a voxel is
+    free only if it misses every obstacle's bounding box, so the path is collision-free)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    shape, cell, centers, free, clr = _voxels(env, max_cells)
+    s = _voxel_of(env, np.asarray(start, float), shape, cell, centers, free)
+    g = _voxel_of(env, np.asarray(goal, float), shape, cell, centers, free)
+    if s is None or g is None:
+        return None
+    structure = ndimage.generate_binary_structure(3, 1)
+
+    def connected(t: float) -> bool:
+        lab, _ = ndimage.label((free & (clr >= t)).reshape(shape), structure=structure)
+        lab = lab.ravel()
+        return bool(lab[s] > 0 and lab[s] == lab[g])
+
+    if not connected(0.0):
+        return None
+    levels = np.unique(clr[free & (clr <= min(clr[s], clr[g]))])
+    lo, hi = 0, len(levels) - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if connected(levels[mid]):
+            lo = mid
+        else:
+            hi = mid - 1
+    b = float(levels[lo]) if len(levels) else 0.0
+    mask = free & (clr >= b)
+    w = np.ones_like(clr)
+    pos = clr > 0
+    w[pos] += (b / clr[pos]) ** 4
+    idx = np.arange(len(clr)).reshape(shape)
+    rows, cols, vals = [], [], []
+    for ax in range(3):
+        a = np.take(idx, range(shape[ax] - 1), axis=ax).ravel()
+        c = np.take(idx, range(1, shape[ax]), axis=ax).ravel()
+        ok = mask[a] & mask[c]
+        rows.append(a[ok])
+        cols.append(c[ok])
+        vals.append(cell[ax] * 0.5 * (w[a[ok]] + w[c[ok]]))
+    G = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                   shape=(len(clr), len(clr))).tocsr()
+    _, prev = dijkstra(G, directed=False, indices=s, return_predecessors=True)
+    cells = [g]
+    while cells[-1] != s:
+        cells.append(int(prev[cells[-1]]))
+    cells = cells[::-1]
+    k = cells[int(np.argmin(clr[cells]))]
+    pts = np.vstack([start, centers[cells], goal])
+    return GridPath(points=pts, bottleneck=float(clr[k]), narrowest=centers[k].copy(),
+                    cell=float(max(cell)))
+
+
+def _regions_and_path_3d(rep, env, model, x0p, gp, z, delta, s0, ix) -> float:
+    """The probes of :func:`_regions_and_path_2d` on a 3-D map, on a conservative voxel
+    grid (:func:`voxel_widest_path`) instead of shapely's exact free space: a missing
+    voxel path is a warning, not a block (the grid may close a gap that exists)."""
+    add = rep.findings.append
+    lo, hi = env.bounds[:, 0], env.bounds[:, 1]
+    usable = []
+    for i, (geom, std) in enumerate(env.regions):
+        where = f"sensing.regions[{i}] (noise_std {std:g})"
+        if (geom.bbox[3:] <= lo).any() or (geom.bbox[:3] >= hi).any():
+            add(Finding("warn", "region_outside", f"{where} lies outside the bounds: it "
+                        "gives no information"))
+            continue
+        if std >= env.default_noise_std:
+            add(Finding("warn", "region_useless", f"{where} is no more precise than the "
+                        f"default sensing.noise_std {env.default_noise_std:g}"))
+            continue
+        usable.append(std)
+    if env.regions and usable:
+        add(Finding("ok", "regions", f"{len(usable)} of {len(env.regions)} information "
+                    f"region(s) usable, best noise_std {min(usable):g} (default "
+                    f"{env.default_noise_std:g})"))
+    best_std = min([env.default_noise_std, *usable])
+    P_noinfo = steady_state_covariance(model, env.default_noise_std)
+    P_best = steady_state_covariance(model, best_std)
+    rep.best_cov = P_best
+    gpath = voxel_widest_path(env, x0p, gp)
+    if gpath is None:
+        add(Finding("warn", "path", "no collision-free path from the start "
+                    f"{_fmt(x0p)} to the goal {_fmt(gp)} on the probe's voxel grid (a gap "
+                    "narrower than a voxel, or none at all)"))
+    else:
+        rep.path, rep.narrowest = gpath.points, gpath.narrowest
+        rep.narrowest_clearance = gpath.bottleneck
+        length = float(np.linalg.norm(np.diff(gpath.points, axis=0), axis=1).sum())
+        add(Finding("ok", "path", f"a collision-free path exists (voxel path of length "
+                    f"{length:.3g}, voxel {gpath.cell:.3g})"))
+        add(_narrow_finding(env, gpath, x0p, gp, z, delta, s0, P_noinfo, P_best, ix))
+    return best_std
 
 
 def _narrow_finding(env, gpath, x0p, gp, z, delta, s0, P_noinfo, P_best, ix) -> dict:
@@ -684,6 +826,11 @@ def plot_check(rep: CheckReport, filename) -> None:
     env = problem.environment
     pos = list(problem.model.position)
     ix = np.ix_(pos, pos)
+    if len(pos) == 3:
+        from bbt.apps.plotting3d import plot_check_3d
+
+        plot_check_3d(rep, filename)
+        return
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     draw_environment(ax, env)
     boxes = np.array([env.bounds[:, 0].tolist() + env.bounds[:, 1].tolist()]

@@ -170,7 +170,12 @@ def plot_result(result, problem, filename=None, sim=None, title=None, show_tree=
                 nsig: float = 2.0):
     """Environment, graph, belief tree and solution (and simulated runs if given); for a
     run without a solution, the graph, the tree and the rejected steps the diagnosis
-    recorded.  Large graphs and trees are drawn in part (the figure says how much)."""
+    recorded.  Large graphs and trees are drawn in part (the figure says how much).
+    A 3-D problem gets the 3-D view and projections of :mod:`bbt.apps.plotting3d`."""
+    if len(problem.model.position) == 3:
+        from bbt.apps.plotting3d import plot_result_3d
+
+        return plot_result_3d(result, problem, filename, sim=sim, title=title, nsig=nsig)
     pl = result.planner_obj
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     draw_environment(ax, problem.environment)
@@ -245,6 +250,10 @@ def plot_cost_over_time(traces: dict, filename=None, title="best cost over time"
 
 def plot_simulation(path, problem, sim, filename=None):
     """Simulated runs around the mean path, and predicted versus empirical position std."""
+    if len(problem.model.position) == 3:
+        from bbt.apps.plotting3d import plot_simulation_3d
+
+        return plot_simulation_3d(path, problem, sim, filename)
     pos = list(problem.model.position)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 5.5),
                                   gridspec_kw={"width_ratios": [1.1, 1]})
