@@ -176,11 +176,17 @@ def test_monte_carlo_compiled_and_numpy_agree_and_skip_is_exact():
     dec = cc.probabilities(mu, cov, clr, decide=True)
     np.testing.assert_array_equal(dec, dec_np)
     np.testing.assert_array_equal(dec < cc.delta, full < cc.delta)
-    # the count equals an independent evaluation of the same draws
-    k = int(np.argmax(full))
-    w, V = np.linalg.eigh(cov[k])
-    pts = mu[k] + cc.z @ (V * np.sqrt(np.maximum(w, 0))).T
-    assert full[k] == pytest.approx(_brute_inside(pts, env).mean(), abs=2.0 / 500)
+    # the count equals an independent evaluation of the same draws (numpy's Cholesky)
+    for k in np.argsort(-full)[:5]:
+        pts = mu[k] + cc.z @ np.linalg.cholesky(cov[k]).T
+        assert full[k] == pytest.approx(_brute_inside(pts, env).mean(), abs=1.0 / 500)
+    # a triangular factor is continuous in the covariance: an isotropic covariance and a
+    # round-off perturbation of it give the same estimate (an eigen-factor would not)
+    iso = np.repeat(0.05 * np.eye(3)[None], S, axis=0)
+    jitter = iso + 1e-17 * rng.normal(size=iso.shape)
+    np.testing.assert_array_equal(cc.probabilities(mu, iso, clr),
+                                  cc.probabilities(mu, 0.5 * (jitter + np.swapaxes(jitter, 1, 2)),
+                                                   clr))
 
 
 def test_nearest_neighbours_3d_against_brute_force():
@@ -264,7 +270,7 @@ def test_goal_region_probability_3d():
     from bbt.engine.goal import goal_constraint
 
     doc = _doc()
-    doc["goal"]["region"] = {"box": [7.5, 3.6, 1.6, 8.5, 4.4, 2.4]}
+    doc["goal"]["region"] = {"box": [6.0, 2.6, 1.1, 7.0, 3.4, 1.9]}
     doc["goal"]["probability"] = 0.5
     doc["chance"]["samples"] = 100_000
     problem, method = problem_from_dict(doc)
@@ -272,8 +278,8 @@ def test_goal_region_probability_3d():
     sd = np.array([0.3, 0.2, 0.25])
     P = np.diag(np.concatenate([sd ** 2, [0.01] * 3]))
     g = problem.goal.state
-    lo = np.array([7.5, 3.6, 1.6]) - g[:3]
-    hi = np.array([8.5, 4.4, 2.4]) - g[:3]
+    lo = np.array([6.0, 2.6, 1.1]) - g[:3]
+    hi = np.array([7.0, 3.4, 1.9]) - g[:3]
     truth = float(np.prod(norm.cdf(hi / sd) - norm.cdf(lo / sd)))
     p = gc.probability_inside(g, P)
     assert abs(p - truth) < 4 * math.sqrt(truth * (1 - truth) / 100_000)
@@ -344,3 +350,31 @@ def test_robot_sphere_grows_obstacles():
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     assert env.in_collision(tet.vertices + 0.199 * dirs).all()
     assert env.in_collision(inner).all()
+
+
+def test_symbolic_model_with_3d_position_plans():
+    """A symbolic 3-D single integrator (position = ["x", "y", "z"]) in a small room with a
+    pillar: the loader builds it, BBT solves it, and the plan's predicted collision
+    probabilities stay below delta."""
+    from bbt.api import plan
+
+    doc = {
+        "name": "sym3d",
+        "model": {"type": "symbolic", "states": ["x", "y", "z"], "controls": ["ux", "uy", "uz"],
+                  "dynamics": ["x + ux * dt", "y + uy * dt", "z + uz * dt"],
+                  "position": ["x", "y", "z"], "dt": 0.1},
+        "noise": {"process_std": [0.03, 0.03, 0.03]},
+        "sensing": {"noise_std": 0.05},
+        "environment": {"bounds": [[0, 5], [0, 4], [0, 3]],
+                        "obstacles": [{"box": [2.0, 1.0, 0.0, 3.0, 3.0, 3.0]}]},
+        "sampling": {"low": [0, 0, 0], "high": [5, 4, 3]},
+        "start": {"state": [1.0, 2.0, 1.5], "cov": [0.01, 0.01, 0.01]},
+        "goal": {"state": [4.0, 2.0, 1.5]},
+        "chance": {"delta": 0.01, "method": "gaussian_bound"},
+        "planner": {"max_samples": 150},
+    }
+    problem, method = problem_from_dict(doc)
+    assert problem.model.position == (0, 1, 2)
+    res = plan(problem, method, seed=0)
+    assert res.path is not None and (res.path.probs < problem.delta).all()
+    assert not problem.environment.in_collision(res.path.states[:, :3]).any()

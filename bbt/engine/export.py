@@ -56,6 +56,14 @@ def _coords(geom) -> list:
 
 
 def _polygon(poly) -> dict:
+    if hasattr(poly, "vertices"):       # a 3-D Polyhedron: its x-y projection, and itself
+        from scipy.spatial import ConvexHull
+
+        xy = poly.vertices[:, :2]
+        ring = xy[ConvexHull(xy).vertices]
+        return {"exterior": _r(np.vstack([ring, ring[:1]])), "holes": [],
+                "vertices3d": _r(poly.vertices), "faces3d": {"a": _r(poly.a, 9),
+                                                             "b": _r(poly.b, 9)}}
     return {"exterior": _coords(poly.exterior), "holes": [_coords(h) for h in poly.interiors]}
 
 

@@ -310,9 +310,10 @@ class MonteCarloChance:
 
     def _probabilities_nd(self, means, covs, clearance, decide: bool) -> np.ndarray:
         """:meth:`probabilities` in ``d != 2`` dimensions: the same estimator, exact skip,
-        norm-sorted tails and early decision, with ``mu + L z`` for a factor ``L L' =
-        Sigma`` from the eigendecomposition (robust to singular covariances) and
-        ``lambda_max`` its largest eigenvalue; points are tested in NumPy."""
+        norm-sorted tails and early decision, with ``mu + L z`` for the lower Cholesky
+        factor ``L`` of ``Sigma`` (:func:`_factor_nd`, robust to singular covariances) and
+        ``lambda_max`` its largest eigenvalue; points are tested by the compiled kernel
+        (:func:`bbt.engine.kernels.mc_tail_counts3`) or in NumPy."""
         mu, sig, clr = _check_inputs(means, covs, clearance, self.dim)
         S = mu.shape[0]
         prob = np.zeros(S)
@@ -383,12 +384,27 @@ class MonteCarloChance:
 
 
 def _factor_nd(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For stacked (S, d, d) PSD matrices: ``L`` (S, d, d) with ``L L' = Sigma`` (from the
-    symmetric eigendecomposition, eigenvalues clipped at 0) and ``lambda_max`` (S,)."""
+    """For stacked (S, d, d) PSD matrices: the lower Cholesky factor ``L`` (S, d, d) of the
+    symmetrised matrix, with pivots clipped at 0 and ``0`` below a zero pivot (as
+    :func:`chol2`, which it equals for d = 2), and ``lambda_max(L L')`` (S,), computed from
+    ``L`` itself so that the clipping cannot make the skip bound too small.
+
+    A triangular factor, unlike an eigendecomposition, is a continuous function of the
+    covariance: the common random numbers then give the same points (and estimates) for
+    covariances that agree up to round-off, e.g. an isotropic one, whose eigenvectors are
+    arbitrary."""
     sym = 0.5 * (covs + np.swapaxes(covs, -1, -2))
-    w, V = np.linalg.eigh(sym)
-    w = np.maximum(w, 0.0)
-    return V * np.sqrt(w)[:, None, :], w[:, -1]
+    S, d = sym.shape[0], sym.shape[-1]
+    L = np.zeros((S, d, d))
+    for j in range(d):
+        piv = sym[:, j, j] - np.einsum("sq,sq->s", L[:, j, :j], L[:, j, :j])
+        L[:, j, j] = np.sqrt(np.maximum(piv, 0.0))
+        for i in range(j + 1, d):
+            t = sym[:, i, j] - np.einsum("sq,sq->s", L[:, i, :j], L[:, j, :j])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                L[:, i, j] = np.where(L[:, j, j] > 0, t / L[:, j, j], 0.0)
+    lam = np.linalg.eigvalsh(L @ np.swapaxes(L, -1, -2))[:, -1] if S else np.zeros(0)
+    return L, np.maximum(lam, 0.0)
 
 
 class GaussianBoundChance:

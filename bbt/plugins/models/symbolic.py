@@ -304,8 +304,9 @@ class SymbolicModel:
         ``params`` (strings are parsed safely, see :func:`parse_expression`).
     dt : float
         Time step (the value of ``dt`` in the expressions).
-    position : pair of str
-        The two state names that are the workspace (x, y) position.
+    position : sequence of 2 or 3 str
+        The state names that are the workspace position: (x, y), or (x, y, z) for a 3-D
+        workspace.
     process_std : sequence of n floats, optional
         Standard deviations per unit time of the process noise; ``G = sqrt(dt) diag(.)``.
         Default: no process noise.
@@ -325,7 +326,7 @@ class SymbolicModel:
     n, m, ny : int
     dt : float
     G : (n, n) array, C : (ny, n) array (read-only)
-    position : (int, int)
+    position : tuple of 2 or 3 int
         Indices of the position states.
     state_names, control_names : tuple of str
     angle_indices : tuple of int
@@ -416,16 +417,17 @@ class SymbolicModel:
         C = np.array(ca.evalf(Cs), dtype=float).reshape(Cs.shape)
 
         # position, angles
-        if position is None or isinstance(position, str) or len(position) != 2:
-            raise ModelError("position", f"expected two state names, got {position!r}")
+        if position is None or isinstance(position, str) or len(position) not in (2, 3):
+            raise ModelError("position", f"expected two (or, in 3-D, three) state names, "
+                                         f"got {position!r}")
         pos = []
         for i, nm in enumerate(position):
             if nm not in s_names:
                 raise ModelError(f"position[{i}]", f"{nm!r} is not a state "
                                                    f"({', '.join(s_names)})")
             pos.append(s_names.index(nm))
-        if pos[0] == pos[1]:
-            raise ModelError("position", "the two position states must differ")
+        if len(set(pos)) != len(pos):
+            raise ModelError("position", "the position states must differ")
         if isinstance(angles, str) or not isinstance(angles, Sequence):
             raise ModelError("angles", f"expected a list of state names, got {angles!r}")
         ang = []
@@ -492,7 +494,7 @@ class SymbolicModel:
         put(self, "m", m)
         put(self, "ny", int(C.shape[0]))
         put(self, "dt", dt_val)
-        put(self, "position", (pos[0], pos[1]))
+        put(self, "position", tuple(pos))
         put(self, "angle_indices", tuple(ang))
         put(self, "process_std", tuple(float(s) for s in std))
         put(self, "G", _readonly(G))
