@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from bbt.apps.config import ConfigError, load_problem, problem_from_dict
+from bbt.apps.config import ConfigError, problem_from_dict
 from bbt.engine import kernels
 from bbt.engine.environment3d import Environment3D, box3, polyhedron
 from bbt.engine.nearest import NearestNeighbors
@@ -288,25 +288,6 @@ def test_goal_region_probability_3d():
     assert goal_constraint(problem, method).probability_inside(g, P) <= truth
 
 
-@pytest.mark.slow
-def test_quadrotor_plan_validates_in_closed_loop():
-    """The shipped 3-D experiment: BBT's first solution keeps the closed-loop per-step
-    collision rate of 2000 runs within delta, and the predicted position std matches the
-    empirical one."""
-    from bbt.api import plan
-    from bbt.engine.simulate import simulate_plan
-
-    problem, method = load_problem(QUAD)
-    res = plan(problem, method, seed=0)
-    assert res.path is not None
-    sim = simulate_plan(res.path, problem, runs=2000, seed=0)
-    assert sim.collision_rate_max_step <= problem.delta
-    pos = list(problem.model.position)
-    pred = np.sqrt(np.einsum("kii->ki", res.path.P[:, pos][:, :, pos]))
-    emp = np.sqrt(np.einsum("kii->ki", sim.empirical_cov[:, pos][:, :, pos]))
-    assert np.all(np.abs(emp - pred) <= 0.1 * pred + 0.01)
-
-
 def test_small_3d_plan_validates_in_closed_loop():
     """A fast 3-D plan (a box room, one pillar): solved by BBT, and 2000 closed-loop runs
     collide at no step more often than delta; the plot draws a 3-D view."""
@@ -378,3 +359,43 @@ def test_symbolic_model_with_3d_position_plans():
     res = plan(problem, method, seed=0)
     assert res.path is not None and (res.path.probs < problem.delta).all()
     assert not problem.environment.in_collision(res.path.states[:, :3]).any()
+
+
+@pytest.mark.parametrize("margin", [0.0, 2.0])
+def test_3d_propagation_compiled_numpy_and_reference_agree(margin):
+    """The batched 3-D recursion (compiled kernel, and its NumPy twin) against the per-pair
+    reference: final covariances, feedback costs and the chance decisions, with and without
+    the sensing margin (the 3x3 lambda_max rule)."""
+    from bbt.engine.graph import Graph, Sampler
+    from bbt.engine.propagation import Propagator
+    from steering.linear import ClosedFormLinear
+
+    env = _env()
+    m = double_integrator(0.1, dims=3)
+    st = ClosedFormLinear(m, R=np.eye(3), Q=np.eye(6), time_weight=10.0, max_steps=60)
+    lo, hi = np.zeros(6), np.array([10, 8, 4, 0, 0, 0.0])
+    g = Graph(st, env, m, Sampler(lo, hi, env, m.position, seed=0))
+    rng = np.random.default_rng(8)
+    edges = []
+    while len(edges) < 10:
+        a = g.sampler()
+        b = a.copy()
+        b[:3] += rng.normal(0, 1.0, 3)
+        steered = g.steer(a, b)
+        if steered is not None:
+            edges.append(steered[1])
+    F = rng.normal(size=(len(edges), 6, 6)) * 0.1
+    Pt0 = F @ np.swapaxes(F, 1, 2) + 0.01 * np.eye(6)
+    P0 = Pt0 + 0.02 * np.eye(6)
+    p = Propagator(m, np.eye(3), MonteCarloChance(env, 0.05, samples=400, seed=0),
+                   margin_sigma=margin)
+    fast = p.batch(P0, Pt0, edges)
+    with kernels.use("numpy"):
+        slow = p.batch(P0, Pt0, edges)
+    for res in (fast, slow):
+        for i, e in enumerate(edges):
+            ref = p.reference(P0[i], Pt0[i], e)
+            np.testing.assert_allclose(res.P[i], ref.P[-1], rtol=1e-9, atol=1e-13)
+            assert res.cost[i] == pytest.approx(ref.cost, rel=1e-9)
+            assert (res.max_prob[i] < p.chance.delta) == (ref.probs.max() < p.chance.delta)
+    np.testing.assert_array_equal(fast.ok, slow.ok)

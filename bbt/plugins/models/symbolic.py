@@ -418,8 +418,8 @@ class SymbolicModel:
 
         # position, angles
         if position is None or isinstance(position, str) or len(position) not in (2, 3):
-            raise ModelError("position", f"expected two (or, in 3-D, three) state names, "
-                                         f"got {position!r}")
+            raise ModelError("position", f"expected two state names (or three in a 3-D "
+                                         f"workspace), got {position!r}")
         pos = []
         for i, nm in enumerate(position):
             if nm not in s_names:
