@@ -288,9 +288,10 @@ def test_goal_region_probability_3d():
     assert goal_constraint(problem, method).probability_inside(g, P) <= truth
 
 
-def test_small_3d_plan_validates_in_closed_loop():
+def test_small_3d_plan_validates_in_closed_loop(tmp_path):
     """A fast 3-D plan (a box room, one pillar): solved by BBT, and 2000 closed-loop runs
-    collide at no step more often than delta; the plot draws a 3-D view."""
+    collide at no step more often than delta; the plot draws a 3-D view; the plan file
+    round-trips (the reloaded plan simulates to the same runs)."""
     from bbt.api import plan
     from bbt.apps.plotting import plot_result
     from bbt.engine.simulate import simulate_plan
@@ -312,6 +313,14 @@ def test_small_3d_plan_validates_in_closed_loop():
     assert (res.path.probs < problem.delta).all()
     fig = plot_result(res, problem, sim=sim)
     assert any(getattr(a, "name", "") == "3d" for a in fig.axes) and len(fig.axes) == 4
+    from bbt.apps.planfile import load_plan, save_plan
+
+    save_plan(tmp_path / "p.json", res, doc, source="test")
+    problem2, path2, _ = load_plan(tmp_path / "p.json")
+    np.testing.assert_allclose(path2.states, res.path.states)
+    sim2 = simulate_plan(path2, problem2, runs=200, seed=3)
+    np.testing.assert_allclose(sim2.states, simulate_plan(res.path, problem, runs=200,
+                                                          seed=3).states)
 
 
 def test_robot_sphere_grows_obstacles():

@@ -183,7 +183,7 @@ def plot_result_3d(result, problem, filename=None, sim=None, title=None, nsig: f
     title += f"\n{nsig:g}-sigma ellipsoids (ellipses in the projections) of the predicted P"
     fig.suptitle(title, fontsize=9)
     axes[1].legend(loc="upper right", fontsize=6)
-    fig.tight_layout()
+    fig.tight_layout(w_pad=4.0)
     if filename is not None:
         fig.savefig(filename, dpi=130)
         plt.close(fig)
@@ -198,7 +198,7 @@ def plot_simulation_3d(path, problem, sim, filename=None):
     fig.suptitle(f"{problem.name}: {sim.runs} closed-loop runs, per-step collision rate max "
                  f"{sim.collision_rate_max_step:.3f} (delta {problem.delta})", fontsize=9)
     axes[1].legend(loc="upper right", fontsize=6)
-    fig.tight_layout()
+    fig.tight_layout(w_pad=4.0)
     if filename is not None:
         fig.savefig(filename, dpi=130)
         plt.close(fig)
@@ -229,7 +229,7 @@ def plot_check_3d(rep, filename) -> None:
     verdict = "blocked" if rep.blocked else "nothing blocks planning"
     fig.suptitle(f"bbt check {problem.name}: {verdict}", fontsize=10)
     axes2[0].legend(loc="upper right", fontsize=6)
-    fig.tight_layout()
+    fig.tight_layout(w_pad=4.0)
     from pathlib import Path
 
     Path(filename).parent.mkdir(parents=True, exist_ok=True)
