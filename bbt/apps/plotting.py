@@ -130,7 +130,7 @@ def draw_rejections(ax, diagnosis) -> None:
                 f"{diagnosis.points_total} rejections)")
     for f in diagnosis.findings:
         if f["code"] == "chance_constraint" and "tightest_position" in f:
-            x, y = f["tightest_position"]
+            x, y = f["tightest_position"][:2]
             ax.plot(x, y, "D", mfc="none", mec="#9467bd", ms=8, mew=1.2, zorder=8,
                     label=f"tightest rejection, P = {f['tightest_probability']:.2g} "
                     f"(delta {f['delta']:.2g})")

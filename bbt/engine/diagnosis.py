@@ -70,7 +70,7 @@ class RejectionLog:
                 self.points.append((float(e.pos[k, 0]), float(e.pos[k, 1])))
             if len(self._tight) < self.keep or p < -self._tight[0][0]:
                 item = (-p, self._tie, {"prob": p, "edge": eid, "step": k, "steps": int(e.T),
-                                        "position": [float(e.pos[k, 0]), float(e.pos[k, 1])]})
+                                        "position": [float(v) for v in e.pos[k]]})
                 self._tie += 1
                 if len(self._tight) < self.keep:
                     heapq.heappush(self._tight, item)
@@ -124,7 +124,7 @@ def _g(x: float) -> str:
 
 def _xy(pl, v: int) -> str:
     p = pl.graph.states[v][list(pl.model.position)]
-    return f"({p[0]:.2f}, {p[1]:.2f})"
+    return "(" + ", ".join(f"{float(v):.2f}" for v in p) + ")"
 
 
 def _bfs(adj: list[list[int]], src: int) -> dict[int, int]:
@@ -400,7 +400,7 @@ def _beliefs(pl, pred, log, delta, F, S) -> None:
             text += (f"; the tightest rejected step had P(collision) = {_g(t['prob'])} against "
                      f"delta = {_g(delta)} ({t['prob'] / delta:.3g}x), at step {t['step']} of "
                      f"{t['steps']} of edge #{ge.source} -> #{ge.target} at "
-                     f"({t['position'][0]:.2f}, {t['position'][1]:.2f})")
+                     "(" + ", ".join(f"{v:.2f}" for v in t["position"]) + ")")
             f.update(tightest_probability=t["prob"], tightest_position=t["position"],
                      tightest_step=t["step"], tightest_edge=t["edge"], tightest=tight)
             S.append((2, f"chance.delta = {_g(1.05 * t['prob'])} would accept the tightest "
