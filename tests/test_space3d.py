@@ -408,3 +408,23 @@ def test_3d_propagation_compiled_numpy_and_reference_agree(margin):
             assert res.cost[i] == pytest.approx(ref.cost, rel=1e-9)
             assert (res.max_prob[i] < p.chance.delta) == (ref.probs.max() < p.chance.delta)
     np.testing.assert_array_equal(fast.ok, slow.ok)
+
+
+def test_gaussian_bound_upper_bounds_monte_carlo_on_a_polyhedron():
+    """The analytic evaluator (per obstacle the least likely face, Boole over obstacles and
+    walls) bounds the Monte Carlo estimate of many random 3-D beliefs near a tetrahedron
+    and a box from above (up to the estimate's sampling error)."""
+    env = _env()
+    rng = np.random.default_rng(9)
+    S = 200
+    mu = rng.uniform([4.0, 1.0, 0.5], [9.0, 5.0, 3.5], (S, 3))
+    mu = mu[~env.in_collision(mu)]
+    A = rng.normal(size=(len(mu), 3, 3)) * 0.2
+    cov = A @ np.swapaxes(A, 1, 2) + 1e-4 * np.eye(3)
+    N = 20_000
+    mc = MonteCarloChance(env, 0.5, samples=N, seed=1).probabilities(mu, cov,
+                                                                     env.clearance(mu))
+    bound = GaussianBoundChance(env, 0.5).probabilities(mu, cov)
+    se = np.sqrt(np.maximum(mc * (1 - mc), 1.0 / N) / N)
+    assert np.all(bound >= mc - 4 * se)
+    assert (mc > 0.01).sum() > 10          # the comparison is not vacuous
