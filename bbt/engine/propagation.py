@@ -218,11 +218,23 @@ def _lam_max2(S: np.ndarray) -> np.ndarray:
     return 0.5 * (a + c) + np.sqrt((0.5 * (a - c)) ** 2 + b * b)
 
 
+def _lam_max(S: np.ndarray) -> np.ndarray:
+    """Largest eigenvalue of stacked symmetric d x d matrices: closed form for d = 2
+    (:func:`_lam_max2`), ``eigvalsh`` otherwise."""
+    if S.shape[-1] == 2:
+        return _lam_max2(S)
+    if S.shape[-1] == 3:    # the compiled 3-D kernel's closed form, element by element
+        flat = S.reshape(-1, 3, 3)
+        out = np.array([_kernels._lam_max3(X) for X in flat], dtype=float)
+        return out.reshape(S.shape[:-2])
+    return np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, -1, -2)))[..., -1]
+
+
 def sensing_variance(prop, edge: EdgeData, k: int, P_prior: np.ndarray) -> float:
     """Sensing variance assumed at step ``k`` of ``edge`` given the state covariance."""
     if prop.margin_sigma > 0 and edge.depth is not None:
         ix = np.ix_(prop.pos, prop.pos)
-        lam = float(_lam_max2(P_prior[ix]))
+        lam = float(_lam_max(P_prior[ix]))
         if edge.depth[k] < prop.margin_sigma * np.sqrt(max(lam, 0.0)):
             return float(edge.out_var)
     return float(edge.noise_var[k])
@@ -339,7 +351,9 @@ def propagate_batch(
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
     compiled = None
-    plain = len(prop.pos) == 2 and prop.marg == prop.pos    # the kernels' position block
+    marg = prop.marg
+    d = len(marg)
+    plain = len(prop.pos) == 2 and marg == prop.pos    # the compiled 2-D kernels' case
     if ekf:
         pass                    # the EKF recursion runs in the NumPy loop below
     elif not tv and c_is_identity and plain:
@@ -352,15 +366,21 @@ def propagate_batch(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK,
             eidx=eidx)
+    elif c_is_identity and d == 3 and len(prop.pos) == 3 and marg == prop.pos:
+        compiled = _kernels.propagate_marginal3(
+            Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
+            out_var if margin else None, prop.margin_sigma, marg,
+            A if tv else A_c, Acl if tv else Acl_c, GG if tv else prop.GG,
+            KRK if tv else Kc.T @ R @ Kc, tv, eidx=eidx if tv else None)
     ix = np.ix_(prop.pos, prop.pos)
-    ixm = np.ix_(prop.marg, prop.marg)
+    ixm = np.ix_(marg, marg)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
         steps = int(Ts_sorted.sum())
         Tmax_loop = 0
     else:
-        pcov = np.zeros((N, Tmax + 1, nm, nm))
+        pcov = np.zeros((N, Tmax + 1, d, d))
         fb_cost = np.zeros(N)
         steps = 0
         Tmax_loop = Tmax
@@ -387,7 +407,7 @@ def propagate_batch(
         if margin:
             # P_{k+1} = Acl P^ Acl' + Pm is known before the update: trust the region only
             # where the nominal is margin_sigma standard deviations inside it.
-            lam = _lam_max2((AclPhAcl + Pm)[(slice(None), *ix)])
+            lam = _lam_max((AclPhAcl + Pm)[(slice(None), *ix)])
             trust = depth[:a, k + 1] >= prop.margin_sigma * np.sqrt(lam)
             var = np.where(trust[:, None, None], var, out_var[:a])
         if ekf:

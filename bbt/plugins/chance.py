@@ -174,7 +174,11 @@ class MonteCarloChance:
         #: a robot with a footprint (bbt.engine.footprint): the marginal is (x, y, heading)
         #: and every draw places the footprint
         self.footprint = getattr(environment, "footprint", None)
-        self.dim = 2 if self.footprint is None else 3
+        #: the workspace dimension (2, or 3 for an Environment3D)
+        self.wdim = int(getattr(environment, "dim", 2))
+        #: the marginal's size, the dimension of the draws N(0, I_dim): the position, and
+        #: the heading for a footprint
+        self.dim = self.wdim + (0 if self.footprint is None else 1)
         z = np.random.default_rng(seed).standard_normal((self.samples, self.dim))
         z.setflags(write=False)
         self.z = z
@@ -186,13 +190,16 @@ class MonteCarloChance:
         # The sample sorted by norm: the samples that can collide at a step are a tail of it.
         self._z0 = np.ascontiguousarray(z[order, 0])
         self._z1 = np.ascontiguousarray(z[order, 1])
-        self._zsorted = np.ascontiguousarray(z[order])
+        self._zs = np.ascontiguousarray(z[order])
 
     def __repr__(self) -> str:
         return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
 
     def skip_mask(self, covs: np.ndarray, clearance: np.ndarray) -> np.ndarray:
         """(S,) bool: steps that provably have no sample in collision."""
+        if self.dim != 2:
+            _, lam = _factor_nd(np.asarray(covs, dtype=float))
+            return self._skip_nd(lam, np.asarray(clearance, dtype=float))
         l11, l21, l22 = chol2(np.asarray(covs, dtype=float))
         return self._skip(l11, l21, l22, np.asarray(clearance, dtype=float))
 
@@ -250,6 +257,8 @@ class MonteCarloChance:
         (S,) float ndarray
             Multiples of ``1 / samples``.
         """
+        if self.footprint is None and self.dim != 2:
+            return self._probabilities_nd(means, covs, clearance, decide)
         mu, sig, clr = _check_inputs(means, covs, clearance, self.dim)
         S = mu.shape[0]
         prob = np.zeros(S)
@@ -335,7 +344,7 @@ class MonteCarloChance:
         if todo.size == 0:
             return prob
         limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
-        z = self._zsorted
+        z = self._zs
         from bbt.engine.footprint import mc_counts
 
         res = mc_counts(self.environment.workspace, self.footprint, mu[todo], L[todo], start,
@@ -370,11 +379,108 @@ class MonteCarloChance:
         prob[todo] = np.minimum(hits, limit) / N
         return prob
 
+    # ------------------------------------------------------------------ d-dimensional path
+    def _skip_nd(self, lam: np.ndarray, clearance: np.ndarray) -> np.ndarray:
+        reach = self.radius * np.sqrt(lam) * (1.0 + 1e-9)
+        return clearance > reach + 4.0 * self.environment.tolerance
+
+    def _probabilities_nd(self, means, covs, clearance, decide: bool) -> np.ndarray:
+        """:meth:`probabilities` in ``d != 2`` dimensions: the same estimator, exact skip,
+        norm-sorted tails and early decision, with ``mu + L z`` for the lower Cholesky
+        factor ``L`` of ``Sigma`` (:func:`_factor_nd`, robust to singular covariances) and
+        ``lambda_max`` its largest eigenvalue; points are tested by the compiled kernel
+        (:func:`bbt.engine.kernels.mc_tail_counts3`) or in NumPy."""
+        mu, sig, clr = _check_inputs(means, covs, clearance, self.dim)
+        S = mu.shape[0]
+        prob = np.zeros(S)
+        if S == 0:
+            return prob
+        L, lam = _factor_nd(sig)
+        N = self.samples
+        if clr is None:
+            todo = np.arange(S)
+            start = np.zeros(S, dtype=np.intp)
+        else:
+            todo = np.flatnonzero(~self._skip_nd(lam, clr))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dmin = ((clr[todo] - 4.0 * self.environment.tolerance)
+                        / (np.sqrt(lam[todo]) * (1.0 + 1e-9)))
+            dmin = np.where(np.isnan(dmin), 0.0, dmin)
+            start = np.searchsorted(self._norms, dmin, side="left")
+            if todo.size and decide:
+                sure = N - start < self.delta * N
+                prob[todo[sure]] = (N - start[sure]) / N
+                todo, start = todo[~sure], start[~sure]
+        if todo.size == 0:
+            return prob
+        limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
+        if self.dim == 3:
+            reach = self.radius * np.sqrt(lam[todo]) * (1.0 + 1e-9) + 4.0 * \
+                self.environment.tolerance
+            res = _kernels.mc_tail_counts3(self.environment, mu[todo], L[todo], reach, start,
+                                           np.full(todo.size, limit), self._zs)
+            if res is not None:
+                hits, tested = res
+                self.points_tested += int(tested.sum())
+                prob[todo] = hits / N
+                return prob
+        counts = N - start
+        # test at most ~2^20 points per call
+        ends = np.cumsum(counts)
+        groups = np.searchsorted(ends, np.arange(1 << 20, int(ends[-1]), 1 << 20), side="left")
+        bounds = [0, *(groups + 1).tolist(), todo.size]
+        for g0, g1 in zip(bounds[:-1], bounds[1:], strict=True):
+            if g1 <= g0:
+                continue
+            c = counts[g0:g1]
+            total = int(c.sum())
+            self.points_tested += total
+            if total == 0:
+                continue
+            step = np.repeat(np.arange(g1 - g0), c)
+            offsets = np.cumsum(c) - c
+            zi = np.arange(total) - np.repeat(offsets - start[g0:g1], c)
+            t = todo[g0:g1][step]
+            z = self._zs[zi]
+            Lt = L[t]
+            acc = Lt[:, :, 0] * z[:, 0, None]     # L z summed in the compiled kernel's order
+            for j in range(1, z.shape[1]):
+                acc = acc + Lt[:, :, j] * z[:, j, None]
+            pts = mu[t] + acc
+            hits = self.environment.in_collision(pts)
+            prob[todo[g0:g1]] = np.minimum(np.bincount(step[hits], minlength=g1 - g0),
+                                           limit) / N
+        return prob
+
     def satisfied(
         self, means: np.ndarray, covs: np.ndarray, clearance: np.ndarray | None = None
     ) -> np.ndarray:
         """(S,) bool: ``probabilities(...) < delta``."""
         return self.probabilities(means, covs, clearance) < self.delta
+
+
+def _factor_nd(covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For stacked (S, d, d) PSD matrices: the lower Cholesky factor ``L`` (S, d, d) of the
+    symmetrised matrix, with pivots clipped at 0 and ``0`` below a zero pivot (as
+    :func:`chol2`, which it equals for d = 2), and ``lambda_max(L L')`` (S,), computed from
+    ``L`` itself so that the clipping cannot make the skip bound too small.
+
+    A triangular factor, unlike an eigendecomposition, is a continuous function of the
+    covariance: the common random numbers then give the same points (and estimates) for
+    covariances that agree up to round-off, e.g. an isotropic one, whose eigenvectors are
+    arbitrary."""
+    sym = 0.5 * (covs + np.swapaxes(covs, -1, -2))
+    S, d = sym.shape[0], sym.shape[-1]
+    L = np.zeros((S, d, d))
+    for j in range(d):
+        piv = sym[:, j, j] - np.einsum("sq,sq->s", L[:, j, :j], L[:, j, :j])
+        L[:, j, j] = np.sqrt(np.maximum(piv, 0.0))
+        for i in range(j + 1, d):
+            t = sym[:, i, j] - np.einsum("sq,sq->s", L[:, i, :j], L[:, j, :j])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                L[:, i, j] = np.where(L[:, j, j] > 0, t / L[:, j, j], 0.0)
+    lam = np.linalg.eigvalsh(L @ np.swapaxes(L, -1, -2))[:, -1] if S else np.zeros(0)
+    return L, np.maximum(lam, 0.0)
 
 
 class GaussianBoundChance:
@@ -418,15 +524,18 @@ class GaussianBoundChance:
         self.environment = environment
         self.delta = _check_delta(delta)
         #: the marginal's size: 3 (x, y, heading) for a robot with a footprint, whose
-        #: heading the bound does not need (it bounds the circumscribed disc)
-        self.dim = 2 if getattr(environment, "footprint", None) is None else 3
-        if self.dim == 3 and not environment.disc_fits:
+        #: heading the bound does not need (it bounds the circumscribed disc); else the
+        #: workspace dimension (2, or 3 for an Environment3D)
+        self.footprint = getattr(environment, "footprint", None)
+        self.wdim = int(getattr(environment, "dim", 2))
+        self.dim = self.wdim + (0 if self.footprint is None else 1)
+        if self.footprint is not None and not environment.disc_fits:
             raise ParameterError(
                 "gaussian_bound bounds a footprint by its circumscribed disc (radius "
                 f"{environment.footprint.radius:.3g}), which does not fit inside the bounds: "
                 "use chance.method = \"monte_carlo\", which places the footprint exactly")
         groups = list(environment.obstacle_halfplanes) + list(environment.wall_halfplanes)
-        self._a = np.concatenate([g[0] for g in groups])  # (F, 2)
+        self._a = np.concatenate([g[0] for g in groups])  # (F, d)
         self._b = np.concatenate([g[1] for g in groups])  # (F,)
         self._start = np.cumsum([0] + [len(g[1]) for g in groups])[:-1]
 
@@ -437,15 +546,19 @@ class GaussianBoundChance:
         r"""(S, F) matrix of :math:`P(a_j^\top p \le b_j)` over all stacked faces (obstacle
         hulls first, in order, then the four walls)."""
         mu, sig, _ = _check_inputs(means, covs, None, self.dim)
-        mu, sig = mu[:, :2], sig[:, :2, :2]
+        if self.footprint is not None:
+            mu, sig = mu[:, :2], sig[:, :2, :2]
         a, b = self._a, self._b
         d = b[None, :] - mu @ a.T  # (S, F) signed margin b - a.mu
         sym = 0.5 * (sig + np.swapaxes(sig, 1, 2))
-        var = (
-            sym[:, 0, 0, None] * a[:, 0] ** 2
-            + 2.0 * sym[:, 0, 1, None] * a[:, 0] * a[:, 1]
-            + sym[:, 1, 1, None] * a[:, 1] ** 2
-        )
+        if sym.shape[-1] == 2:
+            var = (
+                sym[:, 0, 0, None] * a[:, 0] ** 2
+                + 2.0 * sym[:, 0, 1, None] * a[:, 0] * a[:, 1]
+                + sym[:, 1, 1, None] * a[:, 1] ** 2
+            )
+        else:
+            var = np.einsum("fi,sij,fj->sf", a, sym, a)
         sd = np.sqrt(np.maximum(var, 0.0))
         pos = sd > 0
         with np.errstate(divide="ignore", invalid="ignore"):
