@@ -94,6 +94,7 @@ def main(argv=None) -> int:
     t_all = time.perf_counter()
     rows = []
     paths = {}
+    checks = []          # (worst-step rate, verdict) of every plan at the file's margin
     for name in ("bbt", "rrbt", "informed"):
         r = plan(problem, method, planner=name, seed=0, time_limit=args.time_limit)
         if not r:
@@ -103,6 +104,7 @@ def main(argv=None) -> int:
         paths[name] = p
         sim = simulate_plan(p, problem, runs=args.runs, seed=1)
         v = sim.validation()
+        checks.append((v["collision_rate_max_step"], v["chance_verdict"]))
         seen = int(p.sensor_rows[1:].any(axis=1).sum())
         rows.append(
             f"| {name.upper()} | {r.first_solution_time_s:.1f} | {r.stats['propagations']} | "
@@ -120,18 +122,21 @@ def main(argv=None) -> int:
             seed_rows.append(f"| {seed} | no solution ({r.stop_reason}) | | | | |")
             continue
         v = simulate_plan(r.path, problem, runs=args.runs, seed=1).validation()
+        checks.append((v["collision_rate_max_step"], v["chance_verdict"]))
         seed_rows.append(
             f"| {seed} | {r.first_solution_time_s:.1f} | {r.best_cost:.2f} | "
             f"{r.path.max_collision_probability:.4f} | {v['collision_rate_max_step']:.4f} "
             f"[{v['ci'][0]:.4f}, {v['ci'][1]:.4f}] | {v['chance_verdict']} |")
         print(seed_rows[-1], flush=True)
-    # the margin rule at c = 1 (the regions' default) on seed 2, where it is not enough
+    # the margin rule at c = 1 (the regions' default) on seed 2
     p1, m1 = load_problem(FILE, ["sensing.margin_sigma=1"])
     r1 = plan(p1, m1, planner="bbt", seed=2, time_limit=args.time_limit)
     margin_rows = []
+    margin_rates = {}
     if r1:
         for na in ("true", "nominal"):
             v = simulate_plan(r1.path, p1, runs=args.runs, seed=1, noise_at=na).validation()
+            margin_rates[na] = (v["collision_rate_max_step"], v["ci"])
             margin_rows.append(
                 f"| {na} | {r1.path.max_collision_probability:.4f} | "
                 f"{v['collision_rate_max_step']:.4f} [{v['ci'][0]:.4f}, {v['ci'][1]:.4f}] | "
@@ -180,22 +185,30 @@ def main(argv=None) -> int:
             "per-step rate max [95% CI] | verdict |", "|---|---|---|---|---|---|",
             *seed_rows, ""]
     if margin_rows:
+        (rt, ci_t), (rn, ci_n) = margin_rates["true"], margin_rates["nominal"]
+        cause = ("the real sensor's rate is higher beyond the intervals' overlap, so what "
+                 "the prediction misses is at the range boundary (readings missing, noise "
+                 "growing with the range), not in the EKF's linearisation"
+                 if ci_t[0] > ci_n[1] else
+                 f"the two rates ({rt:.4f} and {rn:.4f}) agree within their intervals, so "
+                 "on this plan the one-sigma margin costs nothing measurable")
+        below = sum(1 for rate, _ in checks if rate <= delta)
+        consistent = sum(1 for _, verdict in checks if verdict == "consistent")
         lines += [
-            "**Why `margin_sigma = 2` here.**  With `margin_sigma = 1` BBT's seed-2 plan "
-            f"(cost {r1.best_cost:.2f}) skirts the landmarks' range, and the prediction "
-            "trusts readings that the runs on the far side of the boundary do not get.  "
-            f"Closed loop ({args.runs} runs) with the real sensor (`true`: readings only "
-            "where the true position is in range, noise at the true range) against the "
+            "**The margin rule at one standard deviation.**  With `margin_sigma = 1` the "
+            "prediction trusts a landmark wherever the nominal is one range standard "
+            "deviation inside its range, which runs on the far side of the boundary do not "
+            f"see.  BBT's seed-2 plan at that margin (cost {r1.best_cost:.2f}), "
+            f"{args.runs} closed-loop runs with the real sensor (`true`: readings only where "
+            "the true position is in range, noise at the true range) against the "
             "prediction's own assumption (`nominal`: the rows and noise the prediction "
             "used):", "",
             "| sensing in the closed loop | predicted max P(collision) | per-step rate max "
             "[95% CI] | verdict |", "|---|---|---|---|", *margin_rows, "",
-            "With the real sensor the worst step's rate exceeds the prediction (and "
-            "delta); with the prediction's own sensing it does not, so the gap is at the "
-            "range boundary (readings missing, noise growing with the range), not in the "
-            "EKF's linearisation.  With two standard deviations of the range "
-            "(`margin_sigma = 2`, the file's setting) every plan above stays below delta "
-            "in closed loop.", ""]
+            f"Here {cause}.  At the file's `margin_sigma = {problem.sensing_margin:g}`, "
+            f"{below} of the {len(checks)} plans above have a closed-loop worst-step rate at "
+            f"or below delta and {consistent} of {len(checks)} are consistent with it "
+            "(Bonferroni 95% intervals).", ""]
     if direct is not None:
         lines += [
             f"**The detour is forced.**  The direct route (start, the gap's centre, the goal, "
