@@ -141,6 +141,22 @@ def test_bottleneck_is_half_the_gap_width():
     assert bottleneck_clearance(closed, [5, 2], [5, 8]) is None
 
 
+def test_bottleneck_in_3d_is_half_the_window_width():
+    """A wall with a square window of side w in a 3-D room: the widest route keeps
+    clearance w / 2 (up to a voxel); the derived bridge is on for a window narrower than
+    half the near radius."""
+    from bbt.engine.environment3d import Environment3D, box3
+    from bbt.engine.passages import bottleneck_clearance
+
+    for w in (0.6, 1.2):
+        c0, c1 = 1.5 - w / 2, 1.5 + w / 2
+        walls = [box3(4, 0, 0, 4.5, 3, c0), box3(4, 0, c1, 4.5, 3, 3),
+                 box3(4, 0, c0, 4.5, c0, c1), box3(4, c1, c0, 4.5, 3, c1)]
+        env = Environment3D([[0, 8], [0, 3], [0, 3]], walls)
+        b = bottleneck_clearance(env, [1, 1.5, 1.5], [7, 1.5, 1.5], max_cells=20_000)
+        assert w / 2 - 0.2 <= b <= w / 2 + 1e-9
+
+
 def test_bridge_defaults_follow_the_map():
     """Derived: a third of the samples where the widest route passes a gap narrower than
     half the near radius (env1's 1 m gap, radius 2.5), none where the route is wide (the

@@ -43,11 +43,16 @@ from typing import Any
 
 import numpy as np
 import shapely
-from scipy import ndimage
 from scipy.special import ndtri
 
 from bbt.engine.footprint import collision_coords, describe
-from bbt.engine.passages import GridPath, grid_widest_path  # noqa: F401 (re-exported)
+from bbt.engine.passages import (  # noqa: F401 (grid_widest_path re-exported)
+    GridPath,
+    _bottleneck,
+    _voxel_of,
+    _voxels,
+    grid_widest_path,
+)
 
 __all__ = ["Finding", "CheckReport", "effective_settings", "steady_state_covariance",
            "estimation_sequence", "grid_widest_path", "probe", "check_file", "format_report",
@@ -496,41 +501,6 @@ def _regions_and_path_2d(rep, env, model, x0p, gp, z, delta, s0, ix) -> float:
     return best_std
 
 
-def _voxels(env, max_cells: int):
-    """A conservative voxel grid of a 3-D map: a voxel is free only if it misses every
-    obstacle's bounding box (exact for boxes); centres, free mask and clearances."""
-    lo, hi = env.bounds[:, 0], env.bounds[:, 1]
-    ext = hi - lo
-    h = max(float(ext.max()) / 100.0, float(np.prod(ext) / max_cells) ** (1.0 / 3.0))
-    shape = tuple(max(int(np.ceil(e / h)), 1) for e in ext)
-    cell = ext / np.array(shape)
-    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * cell[i] for i in range(3)]
-    centers = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    free = np.ones(len(centers), dtype=bool)
-    for o in env.obstacles:
-        free &= ~((centers + cell / 2 >= o.bbox[:3]).all(axis=1)
-                  & (centers - cell / 2 <= o.bbox[3:]).all(axis=1))
-    clr = np.where(free, env.clearance(centers), 0.0)
-    return shape, cell, centers, free, clr
-
-
-def _voxel_of(env, point, shape, cell, centers, free) -> int | None:
-    """The free voxel ``point`` reaches by a free straight segment (its own, else the
-    nearest such within two voxels)."""
-    ijk = np.clip(((point - env.bounds[:, 0]) / cell).astype(int), 0, np.array(shape) - 1)
-    cand = []
-    for d in np.ndindex(5, 5, 5):
-        q = ijk + np.array(d) - 2
-        if (q >= 0).all() and (q < np.array(shape)).all():
-            k = int(np.ravel_multi_index(tuple(q), shape))
-            if free[k]:
-                cand.append((float(np.linalg.norm(centers[k] - point)), k))
-    for _, k in sorted(cand):
-        if env.path_free(np.array([point, centers[k]])):
-            return k
-    return None
-
-
 def voxel_widest_path(env, start, goal, max_cells: int = 200_000) -> GridPath | None:
     """:func:`grid_widest_path` on the 6-connected voxel grid of a 3-D map (a voxel is
     free only if it misses every obstacle's bounding box, so the path is collision-free)."""
@@ -542,24 +512,9 @@ def voxel_widest_path(env, start, goal, max_cells: int = 200_000) -> GridPath | 
     g = _voxel_of(env, np.asarray(goal, float), shape, cell, centers, free)
     if s is None or g is None:
         return None
-    structure = ndimage.generate_binary_structure(3, 1)
-
-    def connected(t: float) -> bool:
-        lab, _ = ndimage.label((free & (clr >= t)).reshape(shape), structure=structure)
-        lab = lab.ravel()
-        return bool(lab[s] > 0 and lab[s] == lab[g])
-
-    if not connected(0.0):
+    b = _bottleneck(shape, free, clr, s, g)
+    if b is None:
         return None
-    levels = np.unique(clr[free & (clr <= min(clr[s], clr[g]))])
-    lo, hi = 0, len(levels) - 1
-    while lo < hi:
-        mid = (lo + hi + 1) // 2
-        if connected(levels[mid]):
-            lo = mid
-        else:
-            hi = mid - 1
-    b = float(levels[lo]) if len(levels) else 0.0
     mask = free & (clr >= b)
     w = np.ones_like(clr)
     pos = clr > 0

@@ -77,8 +77,8 @@ class ProblemScale:
 
 def problem_scale(problem, metric_weights=None, passages: bool = False) -> ProblemScale:
     """Measure ``problem``'s scale (deterministic); with ``passages``, also the width of the
-    narrowest gap on the widest route from start to goal (a coarse grid,
-    :func:`bbt.engine.passages.bottleneck_clearance`; 2-D maps with obstacles only)."""
+    narrowest gap on the widest route from start to goal (a coarse grid or voxel grid,
+    :func:`bbt.engine.passages.bottleneck_clearance`; maps with obstacles only)."""
     model = problem.model
     lo, hi = problem.sample_low, problem.sample_high
     w = np.ones(model.n) if metric_weights is None else np.asarray(metric_weights, float)
@@ -109,7 +109,7 @@ def problem_scale(problem, metric_weights=None, passages: bool = False) -> Probl
 def _passage(problem) -> float | None:
     env = problem.environment
     pos = list(problem.model.position)
-    if not env.obstacles or len(pos) != 2:
+    if not env.obstacles or len(pos) != np.asarray(env.bounds).shape[0]:
         return None
     from bbt.engine.passages import bottleneck_clearance
 
@@ -159,7 +159,8 @@ def derive_planner(settings: dict, scale: ProblemScale, given=()) -> dict[str, t
         if not scale.obstacles:
             out["bridge"] = (0.0, "0: the map has no obstacles")
         elif w is None:
-            out["bridge"] = (0.0, "0: no narrow passage measured (3-D map, or no grid route)")
+            out["bridge"] = (0.0, "0: no narrow passage measured (no grid route from the "
+                                  "start to the goal)")
         elif w < BRIDGE_PASSAGE * r:
             out["bridge"] = (BRIDGE_FRACTION, f"{BRIDGE_FRACTION:.3g}: the widest route's "
                              f"narrowest gap {w:.3g} is under {BRIDGE_PASSAGE:g} x the near "

@@ -256,6 +256,17 @@ class Environment3D:
                 f"regions={len(self.regions)}, default_noise_std={self.default_noise_std})")
 
     @property
+    def obstacle_boxes(self) -> np.ndarray:
+        """(k, 2, 3) ``[[mins], [maxs]]`` of every obstacle's bounding box clipped to the
+        bounds (as :attr:`bbt.engine.environment.Environment.obstacle_boxes`)."""
+        if not self.obstacles:
+            return np.zeros((0, 2, 3))
+        bb = np.array([o.bbox for o in self.obstacles], dtype=float).reshape(-1, 2, 3)
+        lo = np.clip(bb[:, 0], self.bounds[:, 0], self.bounds[:, 1])
+        hi = np.clip(bb[:, 1], self.bounds[:, 0], self.bounds[:, 1])
+        return np.stack([lo, hi], axis=1)
+
+    @property
     def obstacle_halfplanes(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
         """Per obstacle ``(a (F, 3), b (F,))``: the obstacle is ``{p : a @ p <= b}``."""
         return tuple((o.a, o.b) for o in self.obstacles)

@@ -107,9 +107,10 @@ def _centred_path(mask: np.ndarray, clr: np.ndarray, shape, cell, s: int, g: int
 
 
 def _bottleneck(shape, free, clr, s: int, g: int) -> float | None:
-    """Bisection over the clearance levels with connected-component labelling: the
-    largest level at which cells ``s`` and ``g`` stay connected (None: not even at 0)."""
-    structure = ndimage.generate_binary_structure(2, 1)
+    """Bisection over the clearance levels with connected-component labelling (4- or
+    6-connected cells): the largest level at which cells ``s`` and ``g`` stay connected
+    (None: not even at 0)."""
+    structure = ndimage.generate_binary_structure(len(shape), 1)
 
     def connected(t: float) -> bool:
         mask = (free & (clr >= t)).reshape(shape)
@@ -157,12 +158,55 @@ def grid_widest_path(env, start, goal, max_cells: int = 300_000) -> GridPath | N
                     cell=float(max(cell)))
 
 
+def _voxels(env, max_cells: int):
+    """A conservative voxel grid of a 3-D map: a voxel is free only if it misses every
+    obstacle's bounding box (exact for boxes); centres, free mask and clearances."""
+    lo, hi = env.bounds[:, 0], env.bounds[:, 1]
+    ext = hi - lo
+    h = max(float(ext.max()) / 100.0, float(np.prod(ext) / max_cells) ** (1.0 / 3.0))
+    shape = tuple(max(int(np.ceil(e / h)), 1) for e in ext)
+    cell = ext / np.array(shape)
+    axes = [lo[i] + (np.arange(shape[i]) + 0.5) * cell[i] for i in range(3)]
+    centers = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    free = np.ones(len(centers), dtype=bool)
+    for o in env.obstacles:
+        free &= ~((centers + cell / 2 >= o.bbox[:3]).all(axis=1)
+                  & (centers - cell / 2 <= o.bbox[3:]).all(axis=1))
+    clr = np.where(free, env.clearance(centers), 0.0)
+    return shape, cell, centers, free, clr
+
+
+def _voxel_of(env, point, shape, cell, centers, free) -> int | None:
+    """The free voxel ``point`` reaches by a free straight segment (its own, else the
+    nearest such within two voxels)."""
+    ijk = np.clip(((point - env.bounds[:, 0]) / cell).astype(int), 0, np.array(shape) - 1)
+    cand = []
+    for d in np.ndindex(5, 5, 5):
+        q = ijk + np.array(d) - 2
+        if (q >= 0).all() and (q < np.array(shape)).all():
+            k = int(np.ravel_multi_index(tuple(q), shape))
+            if free[k]:
+                cand.append((float(np.linalg.norm(centers[k] - point)), k))
+    for _, k in sorted(cand):
+        if env.path_free(np.array([point, centers[k]])):
+            return k
+    return None
+
+
 def bottleneck_clearance(env, start, goal, max_cells: int = 40_000) -> float | None:
     """The largest ``b`` such that a grid path from ``start`` to ``goal`` keeps clearance
     at least ``b`` (half the width of the narrowest gap the widest route must pass), on a
     grid of at most ``max_cells`` cells; ``None`` if the grid connects them by no path.
-    The grid is conservative, so ``b`` errs low by up to a cell."""
+    The grid is conservative, so ``b`` errs low by up to a cell.  A 3-D map uses the
+    6-connected voxel grid of :func:`_voxels`."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
+    if np.asarray(env.bounds).shape[0] == 3:
+        shape, cell, centers, free, clr = _voxels(env, max_cells)
+        s = _voxel_of(env, start, shape, cell, centers, free)
+        g = _voxel_of(env, goal, shape, cell, centers, free)
+        if s is None or g is None:
+            return None
+        return _bottleneck(shape, free, clr, s, g)
     shape, cell, centers, free, clr = _grid(env, max_cells, exact=False)
     s = _attach(env, start, centers, free, shape, cell)
     g = _attach(env, goal, centers, free, shape, cell)
