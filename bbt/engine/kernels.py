@@ -195,8 +195,32 @@ def _congruence(X, S, add, tmp, out, n):  # pragma: no cover - compiled
 _congruence_jit = None if numba is None else numba.njit(inline="always")(_congruence)
 
 
-def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
-                    A, Acl, GG, KRK, eidx, n, tv):  # pragma: no cover - compiled
+def _lam_max3(S):  # pragma: no cover - compiled (and called by the NumPy path)
+    """Largest eigenvalue of a symmetric 3x3 matrix (symmetrised), in closed form (the
+    trigonometric solution of the characteristic cubic, Smith 1961)."""
+    a00, a11, a22 = S[0, 0], S[1, 1], S[2, 2]
+    a01 = 0.5 * (S[0, 1] + S[1, 0])
+    a02 = 0.5 * (S[0, 2] + S[2, 0])
+    a12 = 0.5 * (S[1, 2] + S[2, 1])
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
+    if not (p2 > 0.0):
+        return q
+    p = np.sqrt(p2 / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
+           + a02 * (a01 * a12 - b11 * a02))
+    r = det / (2.0 * p * p * p)
+    r = min(max(r, -1.0), 1.0)
+    return q + 2.0 * p * np.cos(np.arccos(r) / 3.0)
+
+
+_lam_max3_jit = None if numba is None else numba.njit(inline="always")(_lam_max3)
+
+
+def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                    A, Acl, GG, KRK, eidx, n, d, tv):  # pragma: no cover - compiled
     """The covariance recursion of :func:`bbt.engine.propagation.propagate_batch` for
     ``A``, ``Acl = A + B K``, ``G G'``, ``K'RK`` given as ``(E, T, n, n)`` stacks (``tv``:
     per edge and step; pair ``i`` runs along edge ``eidx[i]``) or ``(1, 1, n, n)``
@@ -208,14 +232,18 @@ def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_mar
 
     with the sensing variance ``v`` of the step (or ``out_var`` where the conservative
     sensing model does not trust the region), the feedback cost ``tr(K'RK P^)`` per step,
-    and the position block of ``P = P^ + P~`` at every step.  A non-positive Cholesky pivot
+    and the position block of ``P = P^ + P~`` at every step: ``marg`` holds its ``d`` state
+    indices (2, or 3 in a 3-D workspace; ``lambda_max`` of the 3x3 block by
+    :func:`_lam_max3`, the NumPy path's formula).  A non-positive Cholesky pivot
     makes the pair's results NaN (the caller rejects non-finite pairs)."""
     N = P0.shape[0]
     Tmax = noise_var.shape[1] - 1
     P_end = np.empty((N, n, n))
     Pt_end = np.empty((N, n, n))
     fb = np.zeros(N)
-    pcov = np.zeros((N, Tmax + 1, 2, 2))
+    pcov = np.zeros((N, Tmax + 1, d, d))
+    Sm = np.empty((3, 3))
+    p0, p1 = marg[0], marg[1]
     Pt = np.empty((n, n))
     Ph = np.empty((n, n))
     tmp = np.empty((n, n))
@@ -245,10 +273,16 @@ def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_mar
             _congruence_jit(Aclk, Ph, zero, tmp, M, n)      # M = Acl P^ Acl'
             var = noise_var[i, k + 1]
             if use_margin:
-                sa = M[p0, p0] + Pm[p0, p0]
-                sc = M[p1, p1] + Pm[p1, p1]
-                sb = 0.5 * ((M[p0, p1] + Pm[p0, p1]) + (M[p1, p0] + Pm[p1, p0]))
-                lam = 0.5 * (sa + sc) + np.sqrt((0.5 * (sa - sc)) ** 2 + sb * sb)
+                if d == 2:
+                    sa = M[p0, p0] + Pm[p0, p0]
+                    sc = M[p1, p1] + Pm[p1, p1]
+                    sb = 0.5 * ((M[p0, p1] + Pm[p0, p1]) + (M[p1, p0] + Pm[p1, p0]))
+                    lam = 0.5 * (sa + sc) + np.sqrt((0.5 * (sa - sc)) ** 2 + sb * sb)
+                else:
+                    for a in range(3):
+                        for b in range(3):
+                            Sm[a, b] = M[marg[a], marg[b]] + Pm[marg[a], marg[b]]
+                    lam = _lam_max3_jit(Sm)
                 if not (depth[i, k + 1] >= margin_sigma * np.sqrt(lam)):
                     var = out_var[i]
             # Cholesky of S = Pm + var I (lower L)
@@ -292,10 +326,9 @@ def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_mar
             for a in range(n):
                 for b in range(n):
                     Ph[a, b] = 0.5 * (tmp[a, b] + tmp[b, a])
-            pcov[i, k + 1, 0, 0] = Ph[p0, p0] + Pt[p0, p0]
-            pcov[i, k + 1, 0, 1] = Ph[p0, p1] + Pt[p0, p1]
-            pcov[i, k + 1, 1, 0] = Ph[p1, p0] + Pt[p1, p0]
-            pcov[i, k + 1, 1, 1] = Ph[p1, p1] + Pt[p1, p1]
+            for a in range(d):
+                for b in range(d):
+                    pcov[i, k + 1, a, b] = Ph[marg[a], marg[b]] + Pt[marg[a], marg[b]]
         for a in range(n):
             for b in range(n):
                 if failed:
@@ -311,27 +344,27 @@ _propagate_core_jit = (None if numba is None
                        else numba.njit(inline="always")(_propagate_core))
 
 
-def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
+def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
                   A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
-    """:func:`_propagate_core` for any state dimension."""
+    """:func:`_propagate_core` for any state dimension (planar position)."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, eidx, P0.shape[1], False)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, False)
 
 
-def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
+def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
                    A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
     """:func:`_propagate_core` compiled for n = 4 (the double integrator): the constant
     loop bounds let LLVM unroll the 4x4 products, ~2.7x the generic kernel, same results."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, eidx, 4, False)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, 4, 2, False)
 
 
-def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, p0, p1,
+def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
                   A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
     """:func:`_propagate_core` with per-pair, per-step matrices (time-varying gains and
     linearisations: Dubins, symbolic models)."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, p0, p1, A, Acl, GG, KRK, eidx, P0.shape[1], True)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, True)
 
 
 _propagate_ti_jit = _njit(_propagate_ti)
@@ -354,7 +387,7 @@ def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, 
         np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
         np.ascontiguousarray(depth, dtype=float),
         np.ascontiguousarray(out_var, dtype=float).reshape(N), float(margin_sigma),
-        bool(use_margin), int(pos[0]), int(pos[1]),
+        bool(use_margin), np.asarray(pos[:2], dtype=np.int64),
         np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
         np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float),
         np.ascontiguousarray(eidx, dtype=np.int64))
@@ -1084,7 +1117,7 @@ def warm_up() -> None:
         e = np.eye(d)[None]
         e4 = e[None]
         kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
-               1.0, True, 0, 1, e4, e4, e4, e4, np.zeros(1, np.int64))
+               1.0, True, np.arange(2), e4, e4, e4, e4, np.zeros(1, np.int64))
     eye = np.eye(2)[None]
     idx = np.zeros(1, np.int64)
     _pairwise_relations_jit(z, eye, eye, idx, z, eye, eye, idx, 0.0, 1e-10, 1e-10)
@@ -1216,140 +1249,13 @@ def mc_tail_counts3(env, mu, L, reach, start, limit, zs):
                                 np.asarray(limit, dtype=np.int64), zs, *geo)
 
 
-def _lam_max3(S):  # pragma: no cover - compiled (and called by the NumPy path)
-    """Largest eigenvalue of a symmetric 3x3 matrix (symmetrised), in closed form (the
-    trigonometric solution of the characteristic cubic, Smith 1961)."""
-    a00, a11, a22 = S[0, 0], S[1, 1], S[2, 2]
-    a01 = 0.5 * (S[0, 1] + S[1, 0])
-    a02 = 0.5 * (S[0, 2] + S[2, 0])
-    a12 = 0.5 * (S[1, 2] + S[2, 1])
-    p1 = a01 * a01 + a02 * a02 + a12 * a12
-    q = (a00 + a11 + a22) / 3.0
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p2 = b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1
-    if not (p2 > 0.0):
-        return q
-    p = np.sqrt(p2 / 6.0)
-    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02)
-           + a02 * (a01 * a12 - b11 * a02))
-    r = det / (2.0 * p * p * p)
-    r = min(max(r, -1.0), 1.0)
-    return q + 2.0 * p * np.cos(np.arccos(r) / 3.0)
 
-
-_lam_max3_jit = None if numba is None else numba.njit(inline="always")(_lam_max3)
-
-def _propagate_core3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
-                     A, Acl, GG, KRK, eidx, n, tv):  # pragma: no cover - compiled
-    """:func:`_propagate_core` for a 3-D position marginal ``marg`` (3 state indices):
-    the (N, Tmax + 1, 3, 3) marginal covariances and the sensing margin's
-    ``lambda_max`` of a 3x3 block by :func:`_lam_max3` (the NumPy path's formula); with
-    ``tv`` pair ``i`` runs along the stacked edge ``eidx[i]``."""
-    N = P0.shape[0]
-    Tmax = noise_var.shape[1] - 1
-    P_end = np.empty((N, n, n))
-    Pt_end = np.empty((N, n, n))
-    fb = np.zeros(N)
-    pcov = np.zeros((N, Tmax + 1, 3, 3))
-    Sm = np.empty((3, 3))
-    Pt = np.empty((n, n))
-    Ph = np.empty((n, n))
-    tmp = np.empty((n, n))
-    Pm = np.empty((n, n))
-    M = np.empty((n, n))
-    L = np.empty((n, n))
-    X = np.empty((n, n))
-    zero = np.zeros((n, n))
-    for i in range(N):
-        for a in range(n):
-            for b in range(n):
-                Pt[a, b] = Pt0[i, a, b]
-                Ph[a, b] = P0[i, a, b] - Pt0[i, a, b]
-        failed = False
-        for k in range(T[i]):
-            if tv:
-                j = eidx[i]
-                Ak, Aclk, GGk, KRKk = A[j, k], Acl[j, k], GG[j, k], KRK[j, k]
-            else:
-                Ak, Aclk, GGk, KRKk = A[0, 0], Acl[0, 0], GG[0, 0], KRK[0, 0]
-            c = 0.0
-            for a in range(n):
-                for b in range(n):
-                    c += Ph[a, b] * KRKk[b, a]
-            fb[i] += c
-            _congruence_jit(Ak, Pt, GGk, tmp, Pm, n)        # Pm = A P~ A' + G G'
-            _congruence_jit(Aclk, Ph, zero, tmp, M, n)      # M = Acl P^ Acl'
-            var = noise_var[i, k + 1]
-            if use_margin:
-                for a in range(3):
-                    for b in range(3):
-                        Sm[a, b] = M[marg[a], marg[b]] + Pm[marg[a], marg[b]]
-                lam = _lam_max3_jit(Sm)
-                if not (depth[i, k + 1] >= margin_sigma * np.sqrt(lam)):
-                    var = out_var[i]
-            # Cholesky of S = Pm + var I (lower L)
-            for a in range(n):
-                for b in range(a + 1):
-                    s = Pm[a, b] + (var if a == b else 0.0)
-                    for q in range(b):
-                        s -= L[a, q] * L[b, q]
-                    if a == b:
-                        if not (s > 0.0):
-                            failed = True
-                            break
-                        L[a, a] = np.sqrt(s)
-                    else:
-                        L[a, b] = s / L[b, b]
-                if failed:
-                    break
-            if failed:
-                break
-            # X = S^-1 Pm: forward then backward substitution, column by column
-            for col in range(n):
-                for a in range(n):
-                    s = Pm[a, col]
-                    for q in range(a):
-                        s -= L[a, q] * X[q, col]
-                    X[a, col] = s / L[a, a]
-                for a in range(n - 1, -1, -1):
-                    s = X[a, col]
-                    for q in range(a + 1, n):
-                        s -= L[q, a] * X[q, col]
-                    X[a, col] = s / L[a, a]
-            for a in range(n):
-                for b in range(n):
-                    tmp[a, b] = 0.5 * (var * X[a, b] + var * X[b, a])   # P~+
-            for a in range(n):
-                for b in range(n):
-                    Pt[a, b] = tmp[a, b]
-            for a in range(n):
-                for b in range(n):
-                    tmp[a, b] = M[a, b] + (Pm[a, b] - Pt[a, b])
-            for a in range(n):
-                for b in range(n):
-                    Ph[a, b] = 0.5 * (tmp[a, b] + tmp[b, a])
-            for a in range(3):
-                for b in range(3):
-                    pcov[i, k + 1, a, b] = Ph[marg[a], marg[b]] + Pt[marg[a], marg[b]]
-        for a in range(n):
-            for b in range(n):
-                if failed:
-                    P_end[i, a, b] = np.nan
-                    Pt_end[i, a, b] = np.nan
-                else:
-                    P_end[i, a, b] = Ph[a, b] + Pt[a, b]
-                    Pt_end[i, a, b] = Pt[a, b]
-    return P_end, Pt_end, fb, pcov
-
-
-_propagate_core3_jit = (None if numba is None
-                        else numba.njit(inline="always")(_propagate_core3))
 
 
 def _propagate3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
                 A, Acl, GG, KRK, eidx, tv):  # pragma: no cover - compiled
-    return _propagate_core3_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                                use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], tv)
+    return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 3, tv)
 
 
 _propagate3_jit = _njit(_propagate3)
