@@ -1141,6 +1141,24 @@ def warm_up() -> None:
 
 
 # ------------------------------------------------------------------ 3-D workspaces
+def _near_boxes3(bbox, c, r, out):  # pragma: no cover - compiled
+    """Write into ``out`` the indices of the boxes ``bbox`` (B, 6) that meet the cube
+    ``c +- r``; returns how many."""
+    k = 0
+    for j in range(bbox.shape[0]):
+        ok = True
+        for a in range(3):
+            if bbox[j, a] > c[a] + r or bbox[j, 3 + a] < c[a] - r:
+                ok = False
+        if ok:
+            out[k] = j
+            k += 1
+    return k
+
+
+_near_boxes3_jit = None if numba is None else numba.njit(inline="always")(_near_boxes3)
+
+
 def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, gen_start,
                      gen_a, gen_b, tol):  # pragma: no cover - compiled
     """The 3-D twin of :func:`_mc_tail_counts`: per step ``s``, how many of the norm-sorted
@@ -1160,24 +1178,8 @@ def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, ge
     p = np.empty(3)
     for s in range(S):
         r = reach[s]
-        kb = 0
-        for j in range(nb):
-            ok = True
-            for a in range(3):
-                if boxes[j, a] > mu[s, a] + r or boxes[j, 3 + a] < mu[s, a] - r:
-                    ok = False
-            if ok:
-                near_b[kb] = j
-                kb += 1
-        kg = 0
-        for j in range(ng):
-            ok = True
-            for a in range(3):
-                if gen_bbox[j, a] > mu[s, a] + r or gen_bbox[j, 3 + a] < mu[s, a] - r:
-                    ok = False
-            if ok:
-                near_g[kg] = j
-                kg += 1
+        kb = _near_boxes3_jit(boxes, mu[s], r, near_b)
+        kg = _near_boxes3_jit(gen_bbox, mu[s], r, near_g)
         h = 0
         t = 0
         for i in range(start[s], N):

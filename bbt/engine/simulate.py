@@ -231,7 +231,6 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
         if const is None:
             return _simulate_ekf(path, problem, sensor, runs, seed, noise_at)
     rng = np.random.default_rng(seed)
-    n = model.n
     C = np.asarray(model.C, float)
     const_std = None
     if not is_environment_sensor(sensor):       # a constant sensor (full_state)
@@ -240,15 +239,7 @@ def simulate_plan(path, problem, runs: int = 500, seed: int = 0,
     pos = list(model.position)
     xs = path.states
     N = len(path.controls)
-    Ph0 = problem.P0 - problem.Pt0
-    xhat = rng.multivariate_normal(np.zeros(n), Ph0, size=runs, method="eigh")
-    xerr = xhat + rng.multivariate_normal(np.zeros(n), problem.Pt0, size=runs, method="eigh")
-    x = xs[0] + xerr
-    Pf = np.broadcast_to(problem.Pt0, (runs, n, n)).copy()
-    traj = np.empty((runs, N + 1, n))
-    traj[:, 0] = x
-    est_err = np.empty((runs, N + 1, n))
-    est_err[:, 0] = xerr - xhat
+    xhat, xerr, x, Pf, traj, est_err = _initial_runs(problem, xs, N, runs, rng)
     linear = model.is_linear
     step_dt = not linear and _takes_dt(model)   # per-step durations (short last Dubins step)
     GG = model.G @ model.G.T
@@ -315,6 +306,24 @@ def _result(problem, path, traj, est_err, runs) -> SimulationResult:
                             goal_max_cov=goal.max_cov)
 
 
+def _initial_runs(problem, xs, N: int, runs: int, rng):
+    """The runs' start: the estimate's deviation ``xhat ~ N(0, P0 - P~0)`` and the true
+    deviation ``xerr = xhat + N(0, P~0)`` (drawn in this order from ``rng``), the true
+    states, the filters' covariances ``P~0``, and the trajectory and estimation-error
+    arrays with their first step filled."""
+    n = problem.model.n
+    Ph0 = problem.P0 - problem.Pt0
+    xhat = rng.multivariate_normal(np.zeros(n), Ph0, size=runs, method="eigh")
+    xerr = xhat + rng.multivariate_normal(np.zeros(n), problem.Pt0, size=runs, method="eigh")
+    x = xs[0] + xerr
+    Pf = np.broadcast_to(problem.Pt0, (runs, n, n)).copy()
+    traj = np.empty((runs, N + 1, n))
+    traj[:, 0] = x
+    est_err = np.empty((runs, N + 1, n))
+    est_err[:, 0] = xerr - xhat
+    return xhat, xerr, x, Pf, traj, est_err
+
+
 def _takes_dt(model) -> bool:
     import inspect
 
@@ -344,16 +353,8 @@ def _simulate_ekf(path, problem, sensor, runs: int, seed: int, noise_at: str
     n, ny = model.n, int(sensor.ny)
     xs = path.states
     N = len(path.controls)
-    Ph0 = problem.P0 - problem.Pt0
-    xhat = rng.multivariate_normal(np.zeros(n), Ph0, size=runs, method="eigh")
-    xerr = xhat + rng.multivariate_normal(np.zeros(n), problem.Pt0, size=runs, method="eigh")
-    x = xs[0] + xerr
+    xhat, xerr, x, Pf, traj, est_err = _initial_runs(problem, xs, N, runs, rng)
     x_est = xs[0] + xhat
-    Pf = np.broadcast_to(problem.Pt0, (runs, n, n)).copy()
-    traj = np.empty((runs, N + 1, n))
-    traj[:, 0] = x
-    est_err = np.empty((runs, N + 1, n))
-    est_err[:, 0] = xerr - xhat
     linear = model.is_linear
     step_dt = not linear and _takes_dt(model)
     lin = getattr(model, "linearize", None)

@@ -321,26 +321,12 @@ class MonteCarloChance:
         ``||z|| sqrt(lambda_max(Sigma_pos))`` from the mean, and a footprint whose reference
         point is farther than its clearance (already reduced by the circumscribed radius,
         :meth:`FootprintEnvironment.clearance`) from the collision set meets nothing."""
-        S, N = mu.shape[0], self.samples
+        N = self.samples
         sym = 0.5 * (sig + np.swapaxes(sig, 1, 2))
         w, V = np.linalg.eigh(sym)
         L = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]           # L L' = Sigma
         lam = np.linalg.eigvalsh(sym[:, :2, :2])[:, -1]
-        reach = self.radius * np.sqrt(np.maximum(lam, 0.0)) * (1.0 + 1e-9)
-        tol = 4.0 * self.environment.tolerance
-        if clr is None:
-            todo = np.arange(S)
-            start = np.zeros(S, dtype=np.intp)
-        else:
-            todo = np.flatnonzero(~(clr > reach + tol))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                d = (clr[todo] - tol) / (np.sqrt(np.maximum(lam[todo], 0.0)) * (1.0 + 1e-9))
-            d = np.where(np.isnan(d), 0.0, d)
-            start = np.searchsorted(self._norms, d, side="left")
-            if todo.size and decide:
-                sure = N - start < self.delta * N
-                prob[todo[sure]] = (N - start[sure]) / N
-                todo, start = todo[~sure], start[~sure]
+        todo, start = self._tails(np.maximum(lam, 0.0), clr, decide, prob)
         if todo.size == 0:
             return prob
         limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
@@ -384,6 +370,28 @@ class MonteCarloChance:
         reach = self.radius * np.sqrt(lam) * (1.0 + 1e-9)
         return clearance > reach + 4.0 * self.environment.tolerance
 
+    def _tails(self, lam: np.ndarray, clr: np.ndarray | None, decide: bool,
+               prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The steps to test and where their tails start in the norm-sorted draws, given
+        each step's ``lambda_max`` (>= 0) of the position block and its clearance: the
+        exact skip (:meth:`_skip_nd`), the tail start ``||z|| >= clearance /
+        sqrt(lambda_max)``, and with ``decide`` the steps whose whole tail is below
+        ``delta N`` get that bound in ``prob`` (as in :meth:`probabilities`)."""
+        S, N = lam.shape[0], self.samples
+        if clr is None:
+            return np.arange(S), np.zeros(S, dtype=np.intp)
+        todo = np.flatnonzero(~self._skip_nd(lam, clr))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dmin = ((clr[todo] - 4.0 * self.environment.tolerance)
+                    / (np.sqrt(lam[todo]) * (1.0 + 1e-9)))
+        dmin = np.where(np.isnan(dmin), 0.0, dmin)
+        start = np.searchsorted(self._norms, dmin, side="left")
+        if todo.size and decide:
+            sure = N - start < self.delta * N
+            prob[todo[sure]] = (N - start[sure]) / N
+            todo, start = todo[~sure], start[~sure]
+        return todo, start
+
     def _probabilities_nd(self, means, covs, clearance, decide: bool) -> np.ndarray:
         """:meth:`probabilities` in ``d != 2`` dimensions: the same estimator, exact skip,
         norm-sorted tails and early decision, with ``mu + L z`` for the lower Cholesky
@@ -397,20 +405,7 @@ class MonteCarloChance:
             return prob
         L, lam = _factor_nd(sig)
         N = self.samples
-        if clr is None:
-            todo = np.arange(S)
-            start = np.zeros(S, dtype=np.intp)
-        else:
-            todo = np.flatnonzero(~self._skip_nd(lam, clr))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                dmin = ((clr[todo] - 4.0 * self.environment.tolerance)
-                        / (np.sqrt(lam[todo]) * (1.0 + 1e-9)))
-            dmin = np.where(np.isnan(dmin), 0.0, dmin)
-            start = np.searchsorted(self._norms, dmin, side="left")
-            if todo.size and decide:
-                sure = N - start < self.delta * N
-                prob[todo[sure]] = (N - start[sure]) / N
-                todo, start = todo[~sure], start[~sure]
+        todo, start = self._tails(lam, clr, decide, prob)
         if todo.size == 0:
             return prob
         limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
