@@ -439,6 +439,20 @@ def probe(problem, method, report: CheckReport | None = None) -> CheckReport:
     return rep
 
 
+def _usable_regions(rep, env, model, usable: list) -> tuple:
+    """The regions' summary finding, the best usable sensing std, and the steady-state
+    covariances without information and with the best sensor (kept on ``rep``)."""
+    if env.regions and usable:
+        rep.findings.append(Finding(
+            "ok", "regions", f"{len(usable)} of {len(env.regions)} information region(s) "
+            f"usable, best noise_std {min(usable):g} (default {env.default_noise_std:g})"))
+    best_std = min([env.default_noise_std, *usable])
+    P_noinfo = steady_state_covariance(model, env.default_noise_std)
+    P_best = steady_state_covariance(model, best_std)
+    rep.best_cov = P_best
+    return best_std, P_noinfo, P_best
+
+
 def _regions_and_path_2d(rep, env, model, x0p, gp, z, delta, s0, ix) -> float:
     """The information-region, steady-state, path and narrow-passage probes of a 2-D map
     (exact free space by shapely); returns the best usable sensing std."""
@@ -469,16 +483,7 @@ def _regions_and_path_2d(rep, env, model, x0p, gp, z, delta, s0, ix) -> float:
                         "start"))
             continue
         usable.append(std)
-    if env.regions and usable:
-        add(Finding("ok", "regions", f"{len(usable)} of {len(env.regions)} information "
-                    f"region(s) usable, best noise_std {min(usable):g} (default "
-                    f"{env.default_noise_std:g})"))
-    best_std = min([env.default_noise_std, *usable])
-
-    # -- steady states --------------------------------------------------------------------
-    P_noinfo = steady_state_covariance(model, env.default_noise_std)
-    P_best = steady_state_covariance(model, best_std)
-    rep.best_cov = P_best
+    best_std, P_noinfo, P_best = _usable_regions(rep, env, model, usable)
 
     # -- geometric path and its narrowest passage ----------------------------------------
     connected = comp is not None and shapely.intersects_xy(comp, gp[0], gp[1])
@@ -559,14 +564,7 @@ def _regions_and_path_3d(rep, env, model, x0p, gp, z, delta, s0, ix) -> float:
                         f"default sensing.noise_std {env.default_noise_std:g}"))
             continue
         usable.append(std)
-    if env.regions and usable:
-        add(Finding("ok", "regions", f"{len(usable)} of {len(env.regions)} information "
-                    f"region(s) usable, best noise_std {min(usable):g} (default "
-                    f"{env.default_noise_std:g})"))
-    best_std = min([env.default_noise_std, *usable])
-    P_noinfo = steady_state_covariance(model, env.default_noise_std)
-    P_best = steady_state_covariance(model, best_std)
-    rep.best_cov = P_best
+    best_std, P_noinfo, P_best = _usable_regions(rep, env, model, usable)
     gpath = voxel_widest_path(env, x0p, gp)
     if gpath is None:
         add(Finding("warn", "path", "no collision-free path from the start "
