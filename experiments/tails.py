@@ -10,7 +10,9 @@ first-solution time and propagation count and the number of seeds without a solu
 Variants: ``default`` (the derived defaults: bridge sampling on maps with obstacles and
 BBT's parking), ``uniform`` (``bridge = 0``: uniform sampling as in the paper, with
 parking) and ``paper`` (``bridge = 0``, ``park = false``: Algorithm 1 as published, the
-settings the shipped experiments pin; ``park`` concerns BBT only).
+settings the shipped experiments pin; ``park`` concerns BBT only) and ``literal`` (the
+defaults with ``reexpand = true``: re-queued nodes re-propagated along all their out-edges,
+as Algorithm 1 and RRBT read; the work the paper's comparison counts).
 Propagation counts are deterministic; times depend on the machine's load, so compare
 variants from the same run.
 """
@@ -32,6 +34,9 @@ VARIANTS = {        # (the shipped experiments pin the paper's settings; these o
     "default": {"bridge": None, "bridge_std": None, "park": True},
     "uniform": {"bridge": 0.0, "park": True},
     "paper": {"bridge": 0.0, "park": False},
+    # Algorithm 1 / RRBT literally: a re-queued node is re-propagated along every out-edge
+    # of its vertex, also those it was already propagated along (same tree, more work)
+    "literal": {"bridge": None, "bridge_std": None, "park": True, "reexpand": True},
 }
 
 

@@ -14,7 +14,7 @@ import pytest
 
 from bbt.apps.config import problem_from_dict
 from bbt.base.method import Method
-from bbt.engine.defaults import RELATIVE_EPSILON, k_rrg, problem_scale, rrg_gamma
+from bbt.engine.defaults import ORDER_TOLERANCE, RELATIVE_EPSILON, k_rrg, problem_scale, rrg_gamma
 from bbt.plugins.planners import BBT
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,6 +77,9 @@ def test_derived_values_scale_with_the_map(env1_doc):
     assert b.gamma == pytest.approx(10 * s.gamma, rel=1e-12)
     assert b.epsilon == pytest.approx(100 * s.epsilon, rel=1e-12)
     assert s.epsilon == pytest.approx(RELATIVE_EPSILON * 0.25)      # env1: P0 position 0.25
+    # the relative tolerance is a fraction of each pair's variances: the same on both maps
+    assert s.epsilon_rel == b.epsilon_rel == ORDER_TOLERANCE
+    assert small.tree.rel == big.tree.rel == ORDER_TOLERANCE
     for pl in (small, big):
         assert pl.provenance["planner.max_radius"]["source"] == "derived"
         assert pl.provenance["steering.time_weight"]["source"] == "derived"

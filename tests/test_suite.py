@@ -87,9 +87,9 @@ def tolerance(delta: float, runs: int) -> float:
 
 
 #: Known failures, kept visible (strict: the test fails once the file passes, so the mark
-#: must then be removed).  See experiments/results/SUITE.md and the issue notes.
-KNOWN = {"dubins_gap_info": "the belief set explodes (about 20 000 non-dominated nodes on "
-                            "60 vertices): BBT solves 2 of 5 seeds within 30 s"}
+#: must then be removed).  See experiments/results/SUITE.md and the issue notes.  (Empty
+#: since the relative order's tolerance became 0.1: experiments/results/ORDER_TOLERANCE.md.)
+KNOWN: dict[str, str] = {}
 
 
 @pytest.mark.slow

@@ -27,7 +27,8 @@ The rules (Karaman & Frazzoli 2011 for the RRG; OMPL for the range):
   as a fraction of the space's maximum extent);
 * ``max_neighbors`` = ``k_RRG(n) = ceil(e (1 + 1/d) log n)``, growing with the graph;
 * ``epsilon`` = :data:`RELATIVE_EPSILON` x ``s``: the partial order's tolerance relative to
-  the covariances of the problem (the same on a 1 m and a 100 m map);
+  the covariances of the problem (the same on a 1 m and a 100 m map), and ``epsilon_rel``
+  = :data:`ORDER_TOLERANCE` of each compared pair's largest variance;
 * the sample budget: unlimited when a time limit is given, else ``1000 d``;
 * steering backends and chance evaluators derive their own (``derive_defaults``), e.g. the
   closed-form steering picks ``time_weight`` so that a rest-to-rest edge across the near
@@ -43,14 +44,24 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["ProblemScale", "problem_scale", "STEPS_PER_EDGE", "RELATIVE_EPSILON",
+           "ORDER_TOLERANCE",
            "rrg_gamma", "k_rrg", "derive_planner", "derive_plugin", "default_max_samples"]
 
 #: The nominal number of time steps of an edge across the near radius (a resolution, not a
 #: scale: the chance constraint is checked at every step).
 STEPS_PER_EDGE = 20
 
-#: The partial order's tolerance as a fraction of the problem's covariance scale.
+#: The partial order's absolute tolerance as a fraction of the problem's covariance scale.
 RELATIVE_EPSILON = 4e-3
+
+#: The partial order's relative tolerance: covariances that differ by less than this fraction
+#: of the pair's largest variance (about 5 % in standard deviation) count as equal.  Such a
+#: difference changes a Gaussian tail probability at delta = 0.05 by about 17 %, about the
+#: relative standard error of the Monte Carlo chance evaluator at its default sample count
+#: (14 %): finer distinctions are below what the chance check itself resolves, and keeping
+#: them lets the per-vertex sets grow without bound where every route gives a slightly
+#: different covariance (``experiments/results/ORDER_TOLERANCE.md``).
+ORDER_TOLERANCE = 0.1
 
 _FREE_SAMPLES = 2000
 _PASSAGE_CELLS = 10_000
@@ -144,8 +155,8 @@ def derive_planner(settings: dict, scale: ProblemScale, given=()) -> dict[str, t
         if "epsilon" in given:
             out["epsilon_rel"] = (0.0, "0: planner.epsilon is set (an absolute tolerance)")
         else:
-            out["epsilon_rel"] = (RELATIVE_EPSILON, f"{RELATIVE_EPSILON:g} of the pair's "
-                                                    "largest variance")
+            out["epsilon_rel"] = (ORDER_TOLERANCE, f"{ORDER_TOLERANCE:g} of the pair's "
+                                                   "largest variance")
     if settings.get("gamma") is None:
         g = 1.5 * rrg_gamma(scale.dims, scale.free_measure)
         out["gamma"] = (g, f"1.5 gamma*_RRG (d = {scale.dims}, mu(X_free) = "

@@ -74,7 +74,7 @@ ENGINE_PARAMS = (
           "exact order of Bry & Roy)", ge=0, derived="4e-3 x the covariance scale"),
     Param("epsilon_rel", "float", None, "relative relaxation of the partial order: the "
           "slack is epsilon + epsilon_rel x the pair's largest variance", ge=0,
-          derived="0 when epsilon is set, else 4e-3"),
+          derived="0 when epsilon is set, else 0.1"),
     Param("order", "str", "partial", "dominance: partial order on (cost, P, P~), or cost "
           "only (ablation)", choices=("partial", "cost")),
     Param("metric_weights", "vector", None, "per-state weights of the nearest-neighbour "
