@@ -21,6 +21,7 @@ from bbt.engine.footprint import (
     FootprintEnvironment,
     collision_coords,
     footprints_collide,
+    pose_clearances,
 )
 from bbt.engine.propagation import propagate_batch
 from bbt.plugins.chance import GaussianBoundChance, MonteCarloChance
@@ -125,6 +126,67 @@ def test_swept_check_is_conservative_and_exact_for_a_translation():
         d[:, 2] = (d[:, 2] + math.pi) % (2 * math.pi) - math.pi
         dense = (line[:-1, None, :] + t[None] * d[:, None, :]).reshape(-1, 3)
         assert not brute(ws, fp, dense).any()
+
+
+def test_pose_clearance_is_a_lower_bound_tighter_than_the_disc():
+    """The compiled per-pose bound (the footprint placed at its heading) against shapely's
+    distance from the placed polygon to the obstacles and walls: never above it, 0 where
+    they meet, and above the heading-free disc bound on most poses (the chance evaluator
+    takes the larger of the two)."""
+    ws = Environment([[0, 10], [0, 10]], [box(4, 0.5, 4.5, 3), TRI])
+    fp = Footprint(KITE, 2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    rng = np.random.default_rng(7)
+    poses = np.column_stack([rng.uniform(0, 10, (3000, 2)), rng.uniform(-4, 4, 3000)])
+    polys = fp.polygons(poses)
+    walls = shapely.box(0, 0, 10, 10).exterior
+    d = np.minimum(shapely.distance(shapely.union_all(ws.obstacles), polys),
+                   shapely.distance(walls, polys))
+    hit = brute(ws, fp, poses)
+    d[hit] = 0.0
+    c = pose_clearances(ws, fp, poses)
+    assert (c <= d + 1e-9).all()
+    assert (c[hit] == 0).all() and (c[~hit] > 0).mean() > 0.95
+    disc = env.clearance(poses)
+    free = ~hit & (disc > 0)
+    assert (c[free] >= disc[free]).mean() > 0.95 and np.median(c[free] - disc[free]) > 0.2
+    assert np.median(c[~hit] / np.maximum(d[~hit], 1e-12)) > 0.9     # close to exact
+
+
+def test_the_heading_aware_tail_tests_fewer_draws_for_the_same_counts(monkeypatch):
+    """A 1 x 0.5 footprint crossing a 1.5 m doorway aligned with it: the per-pose bound
+    starts the tails much further out than the disc bound (reference point clearance
+    less the circumscribed radius), and every estimate is the same."""
+    ws = Environment([[0, 12], [0, 8]], [box(6, 0, 6.4, 3.25), box(6, 4.75, 6.4, 8)])
+    fp = Footprint([[-0.5, -0.25], [0.5, -0.25], [0.5, 0.25], [-0.5, 0.25]], 2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    rng = np.random.default_rng(3)
+    S = 200
+    mu = np.column_stack([rng.uniform(5.0, 7.4, S), rng.normal(4.0, 0.1, S),
+                          rng.normal(0.0, 0.05, S)])
+    cov = np.zeros((S, 3, 3))
+    cov[:, 0, 0] = cov[:, 1, 1] = rng.uniform(0.01, 0.04, S)
+    cov[:, 2, 2] = rng.uniform(1e-4, 4e-3, S)
+
+    def run(tight: bool):
+        mc = MonteCarloChance(env, 0.02, samples=2000, seed=2)
+        if not tight:
+            monkeypatch.setattr(MonteCarloChance, "_footprint_reach",
+                                lambda self, mu, sym, lam, clr: (lam, clr))
+        p = mc.probabilities(mu, cov, env.clearance(mu))
+        d = mc.probabilities(mu, cov, env.clearance(mu), decide=True)
+        monkeypatch.undo()
+        return p, d, mc.points_tested
+
+    p_new, d_new, n_new = run(True)
+    p_old, d_old, n_old = run(False)
+    full = MonteCarloChance(env, 0.02, samples=2000, seed=2).probabilities(mu, cov)
+    np.testing.assert_array_equal(p_new, full)
+    np.testing.assert_array_equal(p_old, full)
+    np.testing.assert_array_equal(d_new < 0.02, full < 0.02)
+    np.testing.assert_array_equal(d_old < 0.02, full < 0.02)
+    assert 0 < (full > 0).mean() < 1
+    assert n_new * 3 < n_old, (n_new, n_old)
 
 
 def _corridor(half_width: float):

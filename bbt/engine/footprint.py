@@ -356,8 +356,73 @@ def _mc_counts(mu, L, start, limit, z, bx, by, xmin, xmax, ymin, ymax, obs_bbox,
     return hits, tested
 
 
+def _pose_clearances(P, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start, face_a,
+                     face_b, vert_start, verts, fnx, fny, foff, tol):  # pragma: no cover
+    """Per pose, a lower bound of the distance from the placed footprint (convex) to the
+    collision set (convex obstacles and the outside of the bounds); 0 where they meet.
+
+    Bounds: the least distance of a placed vertex to a side (the footprint and the box are
+    convex).  Each obstacle: the larger of the distance to its bounding box and the
+    separating-axis gap, the largest over the obstacle's and the footprint's unit face
+    normals of the distance between the two projections (a gap along any unit direction
+    is a lower bound of the Euclidean distance)."""
+    n = P.shape[0]
+    out = np.zeros(n)
+    nv = bx.shape[0]
+    vx = np.empty(nv)
+    vy = np.empty(nv)
+    for i in range(n):
+        px, py, th = P[i, 0], P[i, 1], P[i, 2]
+        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(th)):
+            continue
+        c = np.cos(th)
+        s = np.sin(th)
+        best = np.inf
+        lo_x = np.inf
+        hi_x = -np.inf
+        lo_y = np.inf
+        hi_y = -np.inf
+        for j in range(nv):
+            x = px + c * bx[j] - s * by[j]
+            y = py + s * bx[j] + c * by[j]
+            vx[j] = x
+            vy[j] = y
+            best = min(best, x - xmin, xmax - x, y - ymin, ymax - y)
+            lo_x = min(lo_x, x)
+            hi_x = max(hi_x, x)
+            lo_y = min(lo_y, y)
+            hi_y = max(hi_y, y)
+        if best <= 0.0:
+            continue
+        for o in range(obs_bbox.shape[0]):
+            gx = max(obs_bbox[o, 0] - hi_x, lo_x - obs_bbox[o, 2], 0.0)
+            gy = max(obs_bbox[o, 1] - hi_y, lo_y - obs_bbox[o, 3], 0.0)
+            g = np.sqrt(gx * gx + gy * gy)
+            if g >= best:
+                continue
+            for f in range(face_start[o], face_start[o + 1]):
+                m = np.inf
+                for j in range(nv):
+                    m = min(m, vx[j] * face_a[f, 0] + vy[j] * face_a[f, 1])
+                g = max(g, m - face_b[f])
+            for e in range(fnx.shape[0]):
+                nx = c * fnx[e] - s * fny[e]
+                ny = s * fnx[e] + c * fny[e]
+                off = foff[e] + nx * px + ny * py
+                m = np.inf
+                for w in range(vert_start[o], vert_start[o + 1]):
+                    m = min(m, nx * verts[w, 0] + ny * verts[w, 1])
+                g = max(g, m - off)
+            best = min(best, max(g, 0.0))
+            if best <= 0.0:
+                break
+        out[i] = max(best, 0.0)
+    return out
+
+
 _poses_hit_jit = _kernels._njit(_poses_hit)
 _mc_counts_jit = _kernels._njit(_mc_counts)
+_pose_clearances_jit = _kernels._njit(_pose_clearances)
 
 
 def _kernel_geometry(env: Environment, fp: Footprint):
@@ -389,6 +454,17 @@ def _kernel_geometry(env: Environment, fp: Footprint):
         cache[key] = (fp, geo)       # keep fp alive so that its id stays unique
         return geo
     return geo[1]
+
+
+def pose_clearances(env: Environment, fp: Footprint, poses) -> np.ndarray | None:
+    """(N,) lower bounds of the distance from the footprint placed at each (N, 3) pose to
+    the collision set of ``env`` (compiled, :func:`_pose_clearances`), or None when the
+    compiled tests cannot serve (Numba off, a non-convex footprint or obstacle)."""
+    geo = _kernel_geometry(env, fp)
+    if geo is None:
+        return None
+    return _pose_clearances_jit(np.ascontiguousarray(np.asarray(poses, dtype=float)
+                                                     .reshape(-1, 3)), *geo)
 
 
 def mc_counts(env: Environment, fp: Footprint, mu, L, start, limit, z):

@@ -326,7 +326,8 @@ class MonteCarloChance:
         w, V = np.linalg.eigh(sym)
         L = V * np.sqrt(np.maximum(w, 0.0))[:, None, :]           # L L' = Sigma
         lam = np.linalg.eigvalsh(sym[:, :2, :2])[:, -1]
-        todo, start = self._tails(np.maximum(lam, 0.0), clr, decide, prob)
+        lam, clr = self._footprint_reach(mu, sym, np.maximum(lam, 0.0), clr)
+        todo, start = self._tails(lam, clr, decide, prob)
         if todo.size == 0:
             return prob
         limit = max(int(np.ceil(self.delta * N)), 1) if decide else N + 1
@@ -364,6 +365,42 @@ class MonteCarloChance:
             s0 = s1
         prob[todo] = np.minimum(hits, limit) / N
         return prob
+
+    def _footprint_reach(self, mu, sym, lam, clr):
+        """The norm ``||z||`` below which no draw can place the footprint in collision, as
+        the ``(lam, clr)`` pair :meth:`_tails` reads (``lam = 1``, ``clr`` the norm plus
+        the tolerance), or the inputs unchanged where the compiled geometry cannot serve.
+
+        Two exact bounds, the larger taken.  The reference point moves by at most
+        ``||z|| sqrt(lambda_max(Sigma_pos))`` and stays outside the collision set grown by
+        the circumscribed radius (the clearance given).  And every point of the footprint
+        moves by at most ``||z|| (sqrt(lambda_max(Sigma_pos)) + r_c sqrt(Sigma_hh))``
+        (a rotation by ``d`` moves a point at distance ``<= r_c`` from the reference point
+        by at most ``r_c |d|``, and the heading offset is at most ``||z|| sqrt(Sigma_hh)``),
+        so no draw below ``c_f`` over that rate can hit, ``c_f`` a lower bound of the
+        distance from the footprint placed at the mean pose to the collision set
+        (:func:`bbt.engine.footprint.pose_clearances`).  Aligned in a doorway the second
+        is the tighter by far: the reference point's clearance less ``r_c`` is what the
+        first leaves.  Draws below the bound are never tested, which leaves every count
+        unchanged."""
+        from bbt.engine.footprint import pose_clearances
+
+        if clr is None:
+            return lam, clr
+        cf = pose_clearances(self.environment.workspace, self.footprint, mu)
+        if cf is None:
+            return lam, clr
+        tol = 4.0 * self.environment.tolerance
+        sp = np.sqrt(lam)
+        rate = sp + self.footprint.radius * np.sqrt(np.maximum(sym[:, 2, 2], 0.0))
+
+        def ratio(c, r):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(r > 0, (c - tol) / (r * (1.0 + 1e-9)),
+                                np.where(c - tol > 0, np.inf, 0.0))
+
+        reach = np.maximum(np.maximum(ratio(clr, sp), ratio(cf, rate)), 0.0)
+        return np.ones_like(lam), reach + tol
 
     # ------------------------------------------------------------------ d-dimensional path
     def _skip_nd(self, lam: np.ndarray, clearance: np.ndarray) -> np.ndarray:
