@@ -25,7 +25,9 @@ def test_there_are_experiments():
 @pytest.mark.parametrize("path", EXPERIMENTS, ids=[p.stem for p in EXPERIMENTS])
 def test_experiment_plans_and_validates(path):
     problem, pc = load_problem(path)
-    result = plan(problem, pc, seed=0, time_limit=60)
+    # no time limit: the file's (or the derived) sample budget ends the run, so the outcome
+    # does not depend on the machine's load
+    result = plan(problem, pc, seed=0)
     assert result, f"{path.name}: {result.status.value} {result.note}"
     p = result.path
     assert p.max_collision_probability < problem.delta
