@@ -237,3 +237,37 @@ def test_std_and_var_exclusive_and_checked(edit, expect):
     with pytest.raises(ConfigError) as info:
         problem_from_dict(d, source="env.toml")
     assert expect in str(info.value), str(info.value)
+
+
+def test_sampling_box_defaults_to_the_bounds_angles_and_the_start_goal_range():
+    """Without [sampling]: positions over the bounds, angles over [-pi, pi], the other
+    states between their start and goal values; a written [sampling] wins."""
+    doc = tomllib.loads((ROOT / "experiments" / "dubins.toml").read_text())
+    written, _ = problem_from_dict(doc)
+    doc.pop("sampling")
+    problem, _ = problem_from_dict(doc)
+    (x0, x1), (y0, y1) = doc["environment"]["bounds"]
+    np.testing.assert_array_equal(problem.sample_low, [x0, y0, -np.pi])
+    np.testing.assert_array_equal(problem.sample_high, [x1, y1, np.pi])
+    assert not np.array_equal(written.sample_low, problem.sample_low)   # dubins.toml sets it
+    env1 = tomllib.loads((ROOT / "experiments" / "double_integrator_env1.toml").read_text())
+    env1.pop("sampling")
+    problem, _ = problem_from_dict(env1)
+    (x0, x1), (y0, y1) = env1["environment"]["bounds"]
+    np.testing.assert_array_equal(problem.sample_low, [x0, y0, 0.0, 0.0])   # rest states
+    np.testing.assert_array_equal(problem.sample_high, [x1, y1, 0.0, 0.0])
+
+
+def test_goal_region_as_a_bare_list():
+    doc = tomllib.loads((ROOT / "experiments" / "single_integrator_wall.toml").read_text())
+    x, y = doc["goal"]["state"]
+    doc["goal"]["region"] = [x - 1.0, y - 1.0, x + 1.0, y + 1.0]
+    doc["goal"]["probability"] = 0.9
+    problem, _ = problem_from_dict(doc)
+    assert problem.goal.region.bounds == (x - 1.0, y - 1.0, x + 1.0, y + 1.0)
+    doc["goal"]["region"] = [[x - 1, y - 1], [x + 1, y - 1], [x, y + 1]]
+    problem, _ = problem_from_dict(doc)
+    assert problem.goal.region.area == pytest.approx(2.0)
+    doc["goal"]["region"] = [x - 1.0, y + 1.0, x + 1.0, y - 1.0]
+    with pytest.raises(ConfigError, match="goal.region"):
+        problem_from_dict(doc)

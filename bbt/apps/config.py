@@ -193,6 +193,18 @@ class GoalCfg(_Strict):
     probability: Number | None = None
     max_cov: Vector | Matrix | None = None
 
+    @field_validator("region", mode="before")
+    @classmethod
+    def _region_shorthand(cls, v):
+        """``region = [xmin, ymin, xmax, ymax]`` (or 6 numbers in 3-D) is a box and
+        ``region = [[x, y], ...]`` a polygon, as ``{box = ...}`` / ``{polygon = ...}``."""
+        if isinstance(v, list) and v:
+            if all(isinstance(a, int | float) for a in v):
+                return {"box": v}
+            if all(isinstance(a, list) for a in v):
+                return {"polyhedron" if all(len(a) == 3 for a in v) else "polygon": v}
+        return v
+
 
 class ChanceCfg(_Strict):
     """``[chance]``: ``delta`` (what) and the evaluator (how): ``method`` names a registered
@@ -245,7 +257,7 @@ class ProblemCfg(_Strict):
     noise: NoiseCfg = NoiseCfg()
     sensing: SensingCfg = SensingCfg()
     environment: EnvironmentCfg
-    sampling: SamplingCfg
+    sampling: SamplingCfg | None = None
     start: StartCfg
     goal: GoalCfg
     chance: ChanceCfg
@@ -432,6 +444,28 @@ def _build_sensor(cfg: ProblemCfg, model):
         raise ProblemError("sensing." + exc.field, exc.message) from None
 
 
+def _sampling_box(cfg: ProblemCfg, model) -> tuple[np.ndarray, np.ndarray]:
+    """``[sampling]`` as written, or when the file has none the box it would most often
+    write: the position coordinates over the environment's bounds, angles over
+    ``[-pi, pi]``, and every other state (velocities, speeds) between its start and goal
+    values (rest states for a double integrator that starts and ends at rest)."""
+    if cfg.sampling is not None:
+        return (np.asarray(cfg.sampling.low, float), np.asarray(cfg.sampling.high, float))
+    n = model.n
+    x0 = np.asarray(cfg.start.state, float)
+    xg = np.asarray(cfg.goal.state, float)
+    if x0.shape != (n,) or xg.shape != (n,):
+        where = "start.state" if x0.shape != (n,) else "goal.state"
+        raise ProblemError(where, f"expected {n} values (one per state), got "
+                                  f"{(x0 if x0.shape != (n,) else xg).size}")
+    low, high = np.minimum(x0, xg), np.maximum(x0, xg)
+    for i, (lo, hi) in zip(model.position, cfg.environment.bounds, strict=True):
+        low[i], high[i] = lo, hi
+    for i in model.angle_indices:
+        low[i], high[i] = -np.pi, np.pi
+    return low, high
+
+
 def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     from bbt.engine.environment import Environment
 
@@ -469,6 +503,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
     P0 = _matrix("start.cov", cfg.start.cov, n)
     Pt0 = _matrix("start.est_cov", cfg.start.est_cov, n) if cfg.start.est_cov is not None else P0
     method = _method(cfg, n, m)
+    low, high = _sampling_box(cfg, model)
     problem = Problem(
         name=cfg.name, model=model, environment=env, x0=np.asarray(cfg.start.state, float),
         P0=P0, Pt0=Pt0, goal=Goal(
@@ -477,8 +512,7 @@ def _build(cfg: ProblemCfg, source: str) -> tuple[Problem, Method]:
             probability=cfg.goal.probability,
             max_cov=(_matrix("goal.max_cov", cfg.goal.max_cov, n)
                      if cfg.goal.max_cov is not None else None)),
-        delta=cfg.chance.delta, sample_low=np.asarray(cfg.sampling.low, float),
-        sample_high=np.asarray(cfg.sampling.high, float),
+        delta=cfg.chance.delta, sample_low=low, sample_high=high,
         sensing_margin=cfg.sensing.margin_sigma, source=source, sensor=sensor,
     )
     method.weights(problem)                 # controller.Q / R: symmetric PSD / PD
