@@ -17,6 +17,8 @@ import os
 
 import numpy as np
 
+from bbt.engine import _lanes
+
 __all__ = ["ENABLED", "BACKENDS", "append_pass", "append_pass_available", "box_clearance",
            "mc_tail_counts", "pairwise_relations", "polylines_hit_boxes",
            "propagate_time_invariant", "propagate_time_varying", "selected", "tv_lqr_gains",
@@ -370,19 +372,25 @@ def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
 _propagate_ti_jit = _njit(_propagate_ti)
 _propagate_ti4_jit = _njit(_propagate_ti4)
 _propagate_tv_jit = _njit(_propagate_tv)
+# The generated lane-parallel recursions by state dimension.  ``error_model="numpy"``
+# (division by zero gives inf instead of raising) lets LLVM vectorise their divisions; the
+# scalar kernel never divides by zero either (its pivots are checked positive first).
+_lanes_jit = ({} if numba is None else
+              {n: numba.njit(cache=True, nogil=True, error_model="numpy")(
+                  getattr(_lanes, f"lanes{n}")) for n in _lanes.DIMENSIONS})
 
 
-def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
-                   A, Acl, GG, KRK, eidx=None):
-    """Call a compiled recursion with contiguous float arrays (``depth = None``: no margin;
-    ``eidx = None``: pair ``i`` uses row ``i`` of the matrix stacks)."""
+def _run_args(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos, A, Acl, GG, KRK,
+              eidx=None):
+    """The arguments of a compiled recursion as contiguous float arrays (``depth = None``:
+    no margin; ``eidx = None``: pair ``i`` uses row ``i`` of the matrix stacks)."""
     N = P0.shape[0]
     eidx = np.arange(N) if eidx is None else eidx
     use_margin = depth is not None
     if depth is None:
         depth = np.zeros((N, noise_var.shape[1]))
         out_var = np.zeros(N)
-    return kernel(
+    return (
         np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
         np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
         np.ascontiguousarray(depth, dtype=float),
@@ -393,17 +401,50 @@ def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, 
         np.ascontiguousarray(eidx, dtype=np.int64))
 
 
+def _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                   A, Acl, GG, KRK, eidx=None):
+    """Call a compiled recursion with its arguments from :func:`_run_args`."""
+    return kernel(*_run_args(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+                             A, Acl, GG, KRK, eidx))
+
+
+def _lanes_usable(P0, Pt0, pos, n: int) -> bool:
+    """Whether the generated lane kernel (:mod:`bbt.engine._lanes`) computes exactly what
+    :func:`_propagate_core` does: a kernel for ``n``, the position at state entries
+    ``_lanes.MARG``, and exactly symmetric starts (the lanes keep lower triangles)."""
+    return (n in _lanes_jit and tuple(int(p) for p in pos[:2]) == _lanes.MARG
+            and np.array_equal(P0, np.swapaxes(P0, 1, 2))
+            and np.array_equal(Pt0, np.swapaxes(Pt0, 1, 2)))
+
+
+#: The compiled constant-gain recursions by name (``propagate_time_invariant(kernel=)``).
+TI_KERNELS = ("lanes", "scalar")
+
+
 def propagate_time_invariant(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
-                             A, Acl, GG, KRK):
-    """Compiled recursion with constant ``(n, n)`` matrices (see :func:`_propagate_ti`), or
-    None without Numba."""
+                             A, Acl, GG, KRK, kernel: str = "lanes"):
+    """Compiled recursion with constant ``(n, n)`` matrices, or None without Numba.
+
+    ``kernel="lanes"`` (the default) runs the generated lane-parallel kernel
+    (:mod:`bbt.engine.lanes_gen`: ``_lanes.WIDTH`` pairs per SIMD block, bit for bit the
+    scalar kernel's results) where it applies (:func:`_lanes_usable`) and the scalar
+    kernel (:func:`_propagate_ti`, :func:`_propagate_ti4`) elsewhere; ``"scalar"`` always
+    runs the scalar kernel (the benchmarks compare the two)."""
+    if kernel not in TI_KERNELS:
+        from bbt.base.errors import ParameterError
+
+        raise ParameterError(f"kernels: unknown recursion kernel {kernel!r} (available: "
+                             f"{', '.join(TI_KERNELS)})")
     if _off() or _propagate_ti_jit is None:
         return None
     n = P0.shape[1]
-    kernel = _propagate_ti4_jit if n == 4 else _propagate_ti_jit
+    if kernel == "lanes" and _lanes_usable(P0, Pt0, pos, n):
+        run = _lanes_jit[n]
+    else:
+        run = _propagate_ti4_jit if n == 4 else _propagate_ti_jit
     A, Acl, GG, KRK = (np.asarray(X, dtype=float).reshape(1, 1, n, n)
                        for X in (A, Acl, GG, KRK))
-    return _run_propagate(kernel, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
+    return _run_propagate(run, P0, Pt0, T, noise_var, depth, out_var, margin_sigma, pos,
                           A, Acl, GG, KRK)
 
 
@@ -1114,6 +1155,11 @@ def warm_up() -> None:
                         z, z, -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)),
                         np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0), 0.0)
     for kernel, d in ((_propagate_ti_jit, 2), (_propagate_ti4_jit, 4), (_propagate_tv_jit, 3)):
+        e = np.eye(d)[None]
+        e4 = e[None]
+        kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
+               1.0, True, np.arange(2), e4, e4, e4, e4, np.zeros(1, np.int64))
+    for d, kernel in _lanes_jit.items():
         e = np.eye(d)[None]
         e4 = e[None]
         kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
