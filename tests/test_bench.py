@@ -77,6 +77,20 @@ def test_propagation(tmp_path):
         assert _positive(r[k]), k
     assert (r["pairs"], r["steps_per_pair"]) == (20, 5)
     assert r["ekf_rows"] == 8
+    from bbt.engine import kernels, lanes_gen
+
+    # flops per step are the lane kernel's count; every GFLOP/s is flops x steps/s, and its
+    # fraction of the measured peak is that over the dgemm figure
+    assert r["flops_per_step"] == lanes_gen.flops(4)["total"]
+    assert _positive(r["peak_gflops"]) and r["peak_method"].startswith("dgemm")
+    assert r["engine_gflops"] == pytest.approx(r["batched_steps_per_s"] * r["flops_per_step"]
+                                               / 1e9)
+    assert r["engine_fraction_of_peak"] == pytest.approx(r["engine_gflops"] / r["peak_gflops"])
+    if kernels.ENABLED:
+        for k in ("kernel_steps_per_s", "scalar_kernel_steps_per_s", "kernel_over_scalar"):
+            assert _positive(r[k]), k
+        assert r["kernel_over_scalar"] == pytest.approx(
+            r["kernel_steps_per_s"] / r["scalar_kernel_steps_per_s"])
 
 
 # ------------------------------------------------------------------------------------------

@@ -413,22 +413,7 @@ def _run_bench(args) -> int:
         if args.pairs < 1 or args.steps < 1:
             raise BadInput("--pairs and --steps must be at least 1")
         r = bench.bench_propagation(pairs=args.pairs, steps=args.steps)
-        print(f"covariance propagation, 4x4 double integrator, {r['pairs']} pairs x "
-              f"{r['steps_per_pair']} steps (OPENBLAS_NUM_THREADS="
-              f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset')})")
-        kind = "compiled kernel" if r["compiled"] else "NumPy"
-        rows = [(f"batched engine ({kind})", f"{r['batched_steps_per_s']:12,.0f} steps/s")]
-        if r.get("numpy_batched_steps_per_s"):
-            rows.append(("NumPy batched path", f"{r['numpy_batched_steps_per_s']:12,.0f} steps/s"))
-            rows.append(("engine / NumPy batched",
-                         f"{r['batched_steps_per_s'] / r['numpy_batched_steps_per_s']:12.1f}x"))
-        rows.append(("per-pair loop", f"{r['loop_steps_per_s']:12,.0f} steps/s"))
-        rows.append(("engine / loop", f"{r['speedup']:12.1f}x"))
-        if r.get("ekf_batched_steps_per_s"):
-            rows.append((f"EKF path (landmarks, {r['ekf_rows']} rows, NumPy)",
-                         f"{r['ekf_batched_steps_per_s']:12,.0f} steps/s"))
-        for label, value in rows:
-            print(f"  {label:<34}{value}")
+        print(bench.format_propagation(r))
     if args.json is not None:
         _atomic_write(args.json, json.dumps(r, indent=1))
     return EXIT_SOLVED

@@ -34,7 +34,7 @@ from bbt.base.registry import CHANCE, PLANNERS
 
 __all__ = ["bench_propagation", "bench_chance", "bench_planners", "bench_scaling",
            "SHARES", "default_configs", "format_chance", "format_planners",
-           "format_scaling", "plot_scaling"]
+           "format_propagation", "format_scaling", "peak_gflops", "plot_scaling"]
 
 EXAMPLES = resources.files("bbt") / "examples"
 ENV1 = Path(str(EXAMPLES / "double_integrator_env1.toml"))
@@ -72,6 +72,44 @@ class _NoChance:
         return np.zeros(len(means))
 
 
+def peak_gflops(size: int = 512, repeats: int = 5) -> dict:
+    """One core's achievable floating-point peak, measured: the best of ``repeats`` dense
+    ``size x size`` matrix products (BLAS dgemm, ``2 size^3`` flops) in GFLOP/s.  It is one
+    core's only when BLAS runs one thread (``OPENBLAS_NUM_THREADS=1``, which the result
+    records)."""
+    import os
+
+    rng = np.random.default_rng(0)
+    a = rng.random((size, size))
+    b = rng.random((size, size))
+    c = np.empty((size, size))
+    np.matmul(a, b, out=c)
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        np.matmul(a, b, out=c)
+        best = min(best, time.perf_counter() - t)
+    return {"peak_gflops": 2.0 * size ** 3 / best / 1e9,
+            "peak_method": f"dgemm {size}x{size}, best of {repeats}",
+            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "unset")}
+
+
+def _kernel_inputs(prop, P0, Pt0, edges):
+    """The compiled recursion's inputs for constant-gain edges, as propagate_batch builds
+    them (pairs sorted by length, per-step sensing variances padded)."""
+    Ts = np.array([e.T for e in edges])
+    order = np.argsort(-Ts, kind="stable")
+    Tmax = int(Ts.max())
+    noise_var = np.zeros((len(edges), Tmax + 1))
+    for r, i in enumerate(order):
+        noise_var[r, : edges[i].T + 1] = edges[i].noise_var
+    K = edges[0].K
+    A = prop.model.A
+    return dict(P0=P0[order], Pt0=Pt0[order], T=Ts[order], noise_var=noise_var, depth=None,
+                out_var=None, margin_sigma=prop.margin_sigma, pos=prop.pos, A=A,
+                Acl=A + prop.model.B @ K, GG=prop.GG, KRK=K.T @ prop.dtR @ K)
+
+
 def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
                       loop_pairs: int = 100, seed: int = 0) -> dict:
     """Covariance-recursion throughput: batched engine versus the per-pair reference loop.
@@ -79,9 +117,15 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     Both run the same recursion on the same (node, edge) pairs, without the chance check.
     Returns steps per second for each and their ratio (best of ``repeats``); with Numba the
     batched engine runs the compiled kernel, and the NumPy batched path is timed as well
-    (``numpy_batched_steps_per_s``).
+    (``numpy_batched_steps_per_s``), and so is the compiled recursion alone on the same
+    pairs: the lane-parallel kernel the engine runs (``kernel_steps_per_s``) and the scalar
+    kernel before it (``scalar_kernel_steps_per_s``), timed alternately in one loop.
+    ``flops_per_step`` counts the lane kernel's operations
+    (:func:`bbt.engine.lanes_gen.flops`); ``*_fraction_of_peak`` relates GFLOP/s to one
+    core's measured peak (:func:`peak_gflops`).
     """
     from bbt.engine import kernels as _kernels
+    from bbt.engine import lanes_gen
     from bbt.engine.propagation import Propagator, propagate_batch, propagate_reference
 
     loop_pairs = min(loop_pairs, pairs)
@@ -113,10 +157,70 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     batched = pairs * steps / best_b
     loop = loop_pairs * steps / best_l
     numpy_batched = pairs * steps / best_np if res_np is not None else None
-    ekf = _bench_ekf(m, P0, Pt0, edges, repeats)
-    return {"pairs": pairs, "steps_per_pair": steps, "compiled": bool(compiled),
-            "batched_steps_per_s": batched, "numpy_batched_steps_per_s": numpy_batched,
-            "loop_steps_per_s": loop, "speedup": batched / loop, **ekf}
+    flops = lanes_gen.flops(m.n)["total"] if m.n in lanes_gen.DIMENSIONS else None
+    peak = peak_gflops()
+    out = {"pairs": pairs, "steps_per_pair": steps, "compiled": bool(compiled),
+           "batched_steps_per_s": batched, "numpy_batched_steps_per_s": numpy_batched,
+           "loop_steps_per_s": loop, "speedup": batched / loop, "flops_per_step": flops,
+           **peak, "kernel_steps_per_s": None, "scalar_kernel_steps_per_s": None}
+    if compiled:
+        inputs = _kernel_inputs(prop, P0, Pt0, edges)
+        best_k = {"lanes": np.inf, "scalar": np.inf}
+        got = {}
+        for _ in range(max(repeats, 5)):
+            for name in best_k:
+                t = time.perf_counter()
+                got[name] = _kernels.propagate_time_invariant(**inputs, kernel=name)
+                best_k[name] = min(best_k[name], time.perf_counter() - t)
+        if not all(np.array_equal(a, b, equal_nan=True)
+                   for a, b in zip(got["lanes"], got["scalar"], strict=True)):
+            raise RuntimeError("the lane and scalar kernels disagree")
+        out["kernel_steps_per_s"] = pairs * steps / best_k["lanes"]
+        out["scalar_kernel_steps_per_s"] = pairs * steps / best_k["scalar"]
+        out["kernel_over_scalar"] = best_k["scalar"] / best_k["lanes"]
+        out["kernel_over_loop"] = out["kernel_steps_per_s"] / loop
+    if flops is not None:
+        for key, rate in (("engine", batched), ("kernel", out["kernel_steps_per_s"]),
+                          ("scalar_kernel", out["scalar_kernel_steps_per_s"])):
+            if rate is not None:
+                out[f"{key}_gflops"] = rate * flops / 1e9
+                out[f"{key}_fraction_of_peak"] = out[f"{key}_gflops"] / peak["peak_gflops"]
+    return {**out, **_bench_ekf(m, P0, Pt0, edges, repeats)}
+
+
+def format_propagation(r: dict) -> str:
+    """The report of :func:`bench_propagation`, one figure per line."""
+    kind = "compiled kernel" if r["compiled"] else "NumPy"
+    rows = [(f"batched engine ({kind})", f"{r['batched_steps_per_s']:12,.0f} steps/s")]
+    if r.get("numpy_batched_steps_per_s"):
+        rows.append(("NumPy batched path", f"{r['numpy_batched_steps_per_s']:12,.0f} steps/s"))
+        rows.append(("engine / NumPy batched",
+                     f"{r['batched_steps_per_s'] / r['numpy_batched_steps_per_s']:12.1f}x"))
+    rows.append(("per-pair loop", f"{r['loop_steps_per_s']:12,.0f} steps/s"))
+    rows.append(("engine / loop", f"{r['speedup']:12.1f}x"))
+    if r.get("kernel_steps_per_s"):
+        rows += [("recursion alone: lane kernel", f"{r['kernel_steps_per_s']:12,.0f} steps/s"),
+                 ("recursion alone: scalar kernel",
+                  f"{r['scalar_kernel_steps_per_s']:12,.0f} steps/s"),
+                 ("lane / scalar kernel", f"{r['kernel_over_scalar']:12.2f}x"),
+                 ("lane kernel / loop", f"{r['kernel_over_loop']:12.1f}x")]
+    if r.get("flops_per_step"):
+        rows.append(("flops per step (lane kernel count)", f"{r['flops_per_step']:12d}"))
+        rows.append((f"one core's peak ({r['peak_method']}, BLAS threads "
+                     f"{r['blas_threads']})", f"{r['peak_gflops']:12.1f} GFLOP/s"))
+        for key, label in (("engine", "engine"), ("kernel", "lane kernel"),
+                           ("scalar_kernel", "scalar kernel")):
+            if f"{key}_gflops" in r:
+                rows.append((f"{label}: GFLOP/s, fraction of peak",
+                             f"{r[f'{key}_gflops']:12.2f}  {r[f'{key}_fraction_of_peak']:6.1%}"))
+    if r.get("ekf_batched_steps_per_s"):
+        rows.append((f"EKF path (landmarks, {r['ekf_rows']} rows, NumPy)",
+                     f"{r['ekf_batched_steps_per_s']:12,.0f} steps/s"))
+    width = max(len(label) for label, _ in rows) + 2
+    return "\n".join(
+        [f"covariance propagation, 4x4 double integrator, {r['pairs']} pairs x "
+         f"{r['steps_per_pair']} steps (OPENBLAS_NUM_THREADS={r['blas_threads']})"]
+        + [f"  {label:<{width}}{value}" for label, value in rows])
 
 
 def _bench_ekf(model, P0, Pt0, edges, repeats: int) -> dict:
