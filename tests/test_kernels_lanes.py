@@ -122,8 +122,26 @@ def test_generated_python_equals_compiled():
     prob = _problem(3, 4, 5, True, failing=1)
     mats = {k: prob[k].reshape(1, 1, 4, 4) for k in ("A", "Acl", "GG", "KRK")}
     args = kernels._run_args(**{**prob, **mats})
-    py = _lanes.lanes4(*args)
+    with np.errstate(invalid="ignore", divide="ignore"):    # the failing pair's pivot
+        py = _lanes.lanes4(*args)
     for x, y in zip(py, kernels._lanes_jit[4](*args), strict=True):
+        assert np.array_equal(x, y, equal_nan=True)
+
+
+@needs_numba
+@pytest.mark.parametrize("n", [3, 5])
+def test_generator_for_other_dimensions(n):
+    """The generator is correct for any n, not only the compiled DIMENSIONS: its n = 3 and
+    n = 5 kernels, run as plain Python, give the generic scalar kernel's results bit for
+    bit (margin rule on, one failing pair, a partial block)."""
+    ns = {"np": np}
+    exec(compile(lanes_gen._kernel(n), f"<lanes{n}>", "exec"), ns)
+    prob = _problem(20 + n, n, 6, True, failing=1)
+    mats = {k: prob[k].reshape(1, 1, n, n) for k in ("A", "Acl", "GG", "KRK")}
+    args = kernels._run_args(**{**prob, **mats})
+    with np.errstate(invalid="ignore", divide="ignore"):    # the failing pair's pivot
+        py = ns[f"lanes{n}"](*args)
+    for x, y in zip(py, kernels._propagate_ti_jit(*args), strict=True):
         assert np.array_equal(x, y, equal_nan=True)
 
 

@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import ast
 
-#: State dimensions with a generated kernel (the position is state entries 0 and 1).
-DIMENSIONS = (2, 3, 4)
+#: State dimensions with a generated kernel (the position is state entries 0 and 1): the
+#: planar single and double integrators (each kernel costs a few seconds to compile once).
+DIMENSIONS = (2, 4)
 #: Pairs per block (the lanes).
 WIDTH = 16
 #: The planar position marginal the generated kernels read (state indices).
