@@ -134,7 +134,8 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     compiled = _kernels.ENABLED
     best_b = best_np = np.inf
     res_np = None
-    for _ in range(repeats):
+    best_l = np.inf
+    for _ in range(repeats):   # alternating, so that a change of load hits all three
         t = time.perf_counter()
         res = propagate_batch(prop, P0, Pt0, edges)
         best_b = min(best_b, time.perf_counter() - t)
@@ -143,8 +144,6 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
                 t = time.perf_counter()
                 res_np = propagate_batch(prop, P0, Pt0, edges)
                 best_np = min(best_np, time.perf_counter() - t)
-    best_l = np.inf
-    for _ in range(repeats):
         t = time.perf_counter()
         for i in range(loop_pairs):
             propagate_reference(prop, P0[i], Pt0[i], edges[i])
@@ -158,7 +157,7 @@ def bench_propagation(pairs: int = 1000, steps: int = 50, repeats: int = 3,
     loop = loop_pairs * steps / best_l
     numpy_batched = pairs * steps / best_np if res_np is not None else None
     flops = lanes_gen.flops(m.n)["total"] if m.n in lanes_gen.DIMENSIONS else None
-    peak = peak_gflops()
+    peak = peak_gflops(repeats=20)
     out = {"pairs": pairs, "steps_per_pair": steps, "compiled": bool(compiled),
            "batched_steps_per_s": batched, "numpy_batched_steps_per_s": numpy_batched,
            "loop_steps_per_s": loop, "speedup": batched / loop, "flops_per_step": flops,
