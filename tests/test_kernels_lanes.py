@@ -205,3 +205,30 @@ def test_unknown_kernel_name_is_an_error():
     prob = _problem(1, 2, 2, False)
     with pytest.raises(ParameterError, match="unknown recursion kernel"):
         kernels.propagate_time_invariant(**prob, kernel="simd")
+
+
+@needs_numba
+def test_planner_decisions_identical_with_lane_and_scalar_kernels(monkeypatch):
+    """A BBT run on env1 (seed 3, to its first solution) makes the same decisions with the
+    lane kernel as with the scalar kernel: the same propagation counts, the same cost to
+    the last bit and the same plan, and the lane kernel did run."""
+    from bbt.api import plan
+    from bbt.apps.config import load_problem
+
+    problem, method = load_problem(ROOT / "experiments" / "double_integrator_env1.toml")
+    calls = []
+    run = kernels._lanes_jit[4]
+    monkeypatch.setitem(kernels._lanes_jit, 4, lambda *a: calls.append(1) or run(*a))
+    lanes = plan(problem, method, planner="bbt", seed=3, stop="first", time_limit=60)
+    assert calls and lanes
+    original = kernels.propagate_time_invariant
+    monkeypatch.setattr(kernels, "propagate_time_invariant",
+                        lambda *a, **k: original(*a, **{**k, "kernel": "scalar"}))
+    n_calls = len(calls)
+    scalar = plan(problem, method, planner="bbt", seed=3, stop="first", time_limit=60)
+    assert len(calls) == n_calls            # the second run did not use the lane kernel
+    assert lanes.first_solution_propagations == scalar.first_solution_propagations
+    assert lanes.stats["propagations"] == scalar.stats["propagations"]
+    assert lanes.best_cost == scalar.best_cost
+    assert np.array_equal(lanes.path.states, scalar.path.states)
+    assert np.array_equal(lanes.path.P, scalar.path.P)
