@@ -1149,6 +1149,39 @@ def warm_up() -> None:
     if _warm or not ENABLED:
         return
     _warm = True
+    stamp = _warm_stamp()
+    if stamp is not None and not stamp.exists():
+        import sys
+
+        print("bbt: compiling the numerical kernels once (the first run after installing or "
+              "updating bbt; 30-40 s on two cores; later runs load them from the cache)",
+              file=sys.stderr, flush=True)
+    _compile_all()
+    if stamp is not None:
+        with contextlib.suppress(OSError):
+            stamp.parent.mkdir(parents=True, exist_ok=True)
+            stamp.touch()
+
+
+def _warm_stamp():
+    """A file that exists once :func:`warm_up` has compiled this version of the kernels
+    into Numba's cache (named by the kernel sources' sizes and times and Numba's version;
+    None where it cannot be placed)."""
+    import hashlib
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    try:
+        key = [numba.__version__] + [f"{f.name}:{f.stat().st_size}:{f.stat().st_mtime_ns}"
+                                     for f in sorted(here.glob("*.py"))]
+    except OSError:
+        return None
+    digest = hashlib.sha1("|".join(key).encode()).hexdigest()[:16]
+    root = Path(os.environ.get("NUMBA_CACHE_DIR") or here / "__pycache__")
+    return root / f"bbt-kernels-{digest}.stamp"
+
+
+def _compile_all() -> None:
     z = np.zeros(1)
     box = np.array([[0.0, 0.0, 1.0, 1.0]])
     _mc_tail_counts_jit(z, z, z + 1, z, z + 1, np.zeros(1, np.int64), np.ones(1, np.int64),
