@@ -214,8 +214,16 @@ class Graph:
         the backend's ``connect_many`` when it has one), the environment queries
         (ObstacleFree, clearance, sensing noise) once over all the nominal paths.  Returns one
         (Edge, EdgeData) or None per pair."""
-        out = [None] * len(pairs)
-        edges, idx = [], []
+        group = self._connect_group(pairs)
+        self._obstacle_free([group])
+        self._count(group)
+        return self._edge_data([group])[0]
+
+    def _connect_group(self, pairs) -> _Group:
+        """Connect for ``pairs`` (one ``connect_many`` call when the backend has it and there
+        are several pairs, else pair by pair), the failures recorded on the group, not yet
+        counted."""
+        g = _Group(len(pairs))
         batched = None
         many = (self.steering.connect_many
                 if Capability.BATCHED in self.steering.capabilities else None)
@@ -224,64 +232,103 @@ class Graph:
                 batched = many(pairs)
             except Exception:  # fall back to pair-by-pair calls, which count the error
                 batched = None
+        marg = self.marg
         for i, (xa, xb) in enumerate(pairs):
             self.connect_calls += 1
             try:
                 edge = batched[i] if batched is not None else self.steering.connect(xa, xb)
             except Exception as exc:  # a backend bug must not crash planning; count it
-                self.failures[f"steering_error:{type(exc).__name__}"] += 1
+                g.fails.append(f"steering_error:{type(exc).__name__}")
                 continue
             if not edge:
-                self.failures[f"connect:{edge.reason}"] += 1
+                g.fails.append(f"connect:{edge.reason}")
                 continue
             if not np.isfinite(edge.states).all():
-                self.failures["connect:non_finite"] += 1
+                g.fails.append("connect:non_finite")
                 continue
-            edges.append(edge)
-            idx.append(i)
+            g.edges.append(edge)
+            g.idx.append(i)
+            g.pos.append(np.ascontiguousarray(edge.states[:, marg]))
+        return g
+
+    def _obstacle_free(self, groups) -> None:
+        """ObstacleFree for the connected edges of ``groups`` in one query: the blocked ones
+        leave their group (and are recorded as its failures)."""
+        todo = [g for g in groups if g.edges and not g.checked]
+        if not todo:
+            return
+        free = self.env.paths_free([p for g in todo for p in g.pos]).tolist()
+        at = 0
+        for g in todo:
+            f = free[at:at + len(g.edges)]
+            at += len(g.edges)
+            g.checked = True
+            blocked = f.count(False)
+            if blocked:
+                g.blocked = blocked
+                keep = [j for j, ok in enumerate(f) if ok]
+                g.edges = [g.edges[j] for j in keep]
+                g.idx = [g.idx[j] for j in keep]
+                g.pos = [g.pos[j] for j in keep]
+
+    def _count(self, group: _Group) -> None:
+        """Count a group's failures in the order steering met them (Connect, then
+        ObstacleFree)."""
+        for key in group.fails:
+            self.failures[key] += 1
+        if group.blocked:
+            self.failures["obstacle"] += group.blocked
+
+    def _edge_data(self, groups) -> list[list]:
+        """The :class:`EdgeData` of the obstacle-free edges of ``groups``, the environment
+        queries (clearance, sensing) in one call each over all of their paths.  Returns, per
+        group, one (Edge, EdgeData) or None per pair."""
+        outs = [[None] * g.n for g in groups]
+        edges = [e for g in groups for e in g.edges]
         if not edges:
-            return out
-        pos = [np.ascontiguousarray(e.states[:, self.marg]) for e in edges]
-        free = self.env.paths_free(pos)
-        blocked = int(np.count_nonzero(~free))
-        if blocked:
-            self.failures["obstacle"] += blocked
-        keep = np.flatnonzero(free).tolist()
-        if not keep:
-            return out
-        P = np.concatenate([pos[k] for k in keep])
+            return outs
+        pos = [p for g in groups for p in g.pos]
+        P = np.concatenate(pos)
         if P.shape[1] != len(self.pos):
             P = np.ascontiguousarray(P[:, :len(self.pos)])
-        splits = np.cumsum([pos[k].shape[0] for k in keep])[:-1]
-        clear = np.split(self.env.clearance(P), splits)
+        lens = [p.shape[0] for p in pos]
+        ends = np.cumsum(lens).tolist()
+        starts = [0, *ends[:-1]]
+        cl = self.env.clearance(P)
+        clear = [cl[a:b] for a, b in zip(starts, ends, strict=True)]
         sensed = None
         if self.sensor is None:
-            std = np.split(self.env.sensing_std(P), splits)
-            depth = np.split(self.env.sensing_depth(P), splits)
+            sd = self.env.sensing_std(P)
+            dp = self.env.sensing_depth(P)
+            var = [(sd[a:b] * sd[a:b]) for a, b in zip(starts, ends, strict=True)]
+            depth = [dp[a:b] for a, b in zip(starts, ends, strict=True)]
             out_var = float(self.env.default_noise_std) ** 2
         else:
-            sensed = self._sense([edges[k].states for k in keep], splits)
+            sensed = self._sense([e.states for e in edges], ends[:-1])
         ti_cap = Capability.TIME_INVARIANT_GAINS in self.steering.capabilities
-        for j, k in enumerate(keep):
-            edge = edges[k]
-            gains = np.asarray(edge.gains)
-            ti = edge.A is None and edge.B is None and edge.dts is None and ti_cap
-            if ti:
-                # one array object per distinct constant gain, so that the propagation can
-                # recognise a batch with a single gain by identity
-                K = gains[0]
-                K = self._gain_pool.setdefault((K.shape, K.tobytes()), K)
-            if sensed is None:
-                sensing = dict(noise_var=std[j] * std[j], depth=depth[j], out_var=out_var)
-            else:
-                sensing = sensed[j]
-            data = EdgeData(
-                T=edge.steps, pos=pos[k], clearance=clear[j],
-                cost=float(edge.cost), K=K if ti else gains,
-                A=edge.A, B=edge.B, G=edge.G, dts=edge.dts, time_invariant=ti, **sensing,
-            )
-            out[idx[k]] = (edge, data)
-        return out
+        j = 0
+        for g, out in zip(groups, outs, strict=True):
+            for i, edge in zip(g.idx, g.edges, strict=True):
+                gains = np.asarray(edge.gains)
+                ti = edge.A is None and edge.B is None and edge.dts is None and ti_cap
+                if ti:
+                    # one array object per distinct constant gain, so that the propagation
+                    # can recognise a batch with a single gain by identity
+                    K = gains[0]
+                    K = self._gain_pool.setdefault((K.shape, K.tobytes()), K)
+                if sensed is None:
+                    sensing = dict(noise_var=var[j], depth=depth[j], out_var=out_var)
+                else:
+                    sensing = sensed[j]
+                data = EdgeData(
+                    T=edge.steps, pos=pos[j], clearance=clear[j],
+                    cost=float(edge.cost), K=K if ti else gains,
+                    A=edge.A, B=edge.B, G=edge.G, dts=edge.dts, time_invariant=ti,
+                    **sensing,
+                )
+                out[i] = (edge, data)
+                j += 1
+        return outs
 
     def _sense(self, states: list[np.ndarray], splits) -> list[dict]:
         """The sensor along the nominal paths: per path, the EdgeData fields (a constant
@@ -326,37 +373,78 @@ class Graph:
 
         Returns the new vertex id, or None when the sample was not connected.
         """
-        v_nearest, _ = self.nn.nearest(x_rand)
-        e_nearest = self.steer(self.states[v_nearest], x_rand)
-        if e_nearest is None:
-            return None
-        on_queue(v_nearest)
+        pending = self._extend_vertex(x_rand)
+        self._extend_edges([pending], on_queue)
+        return None if pending.near is None else pending.v_new
+
+    def _extend_vertex(self, x_rand: np.ndarray) -> _Pending:
+        """The part of :meth:`extend` that decides whether ``x_rand`` becomes a vertex
+        (Connect and ObstacleFree from its nearest vertex) and adds it; the other edges and
+        the environment data of all of them are left to :meth:`_extend_edges`."""
+        with _instr.timer("steering"):
+            v_nearest, _ = self.nn.nearest(x_rand)
+            first = self._connect_group([(self.states[v_nearest], x_rand)])
+            self._obstacle_free([first])
+        pend = _Pending(first)
+        if not first.edges:
+            return pend
         radius = self.near_radius()
         near = [int(v) for v in self.nn.within(x_rand, radius) if v != v_nearest]
-        near = near[: max(self.neighbor_cap() - 1, 0)]
-        v_new = self.add_vertex(x_rand)
-        self.add_edge(v_nearest, v_new, e_nearest)
-        pairs = [(x_rand, self.states[v_nearest])]
-        for v in near:
-            pairs.append((self.states[v], x_rand))
-            pairs.append((x_rand, self.states[v]))
-        steered = self.steer_many(pairs)
-        if steered[0] is not None:
-            self.add_edge(v_new, v_nearest, steered[0])
-        for i, v in enumerate(near):
-            e = steered[1 + 2 * i]
-            if e is not None:
-                self.add_edge(v, v_new, e)
-                on_queue(v)
-            e = steered[2 + 2 * i]
-            if e is not None:
-                self.add_edge(v_new, v, e)
-        return v_new
+        pend.near = near[: max(self.neighbor_cap() - 1, 0)]
+        pend.v_nearest = v_nearest
+        pend.v_new = self.add_vertex(x_rand)
+        return pend
+
+    def _extend_edges(self, pendings: list[_Pending], on_queue: Callable[[int], None]) -> None:
+        """Finish :meth:`_extend_vertex` for a sequence of samples: Connect the other pairs of
+        each sample (one group per sample, as :meth:`extend` would), ObstacleFree and the
+        environment data over all of them at once, then add the edges, count the failures
+        and queue the vertices in the order :meth:`extend` sample by sample does."""
+        with _instr.timer("steering"):
+            groups = []
+            for p in pendings:
+                if p.near is None:
+                    continue
+                x_rand = self.states[p.v_new]
+                pairs = [(x_rand, self.states[p.v_nearest])]
+                for v in p.near:
+                    pairs.append((self.states[v], x_rand))
+                    pairs.append((x_rand, self.states[v]))
+                p.rest = self._connect_group(pairs)
+                groups += [p.first, p.rest]
+            self._obstacle_free(groups)
+            data = iter(self._edge_data(groups))
+        for p in pendings:
+            self._count(p.first)
+            if p.near is None:
+                continue
+            e_nearest, steered = next(data)[0], next(data)
+            self._count(p.rest)
+            on_queue(p.v_nearest)
+            v_new, v_nearest = p.v_new, p.v_nearest
+            self.add_edge(v_nearest, v_new, e_nearest)
+            if steered[0] is not None:
+                self.add_edge(v_new, v_nearest, steered[0])
+            for i, v in enumerate(p.near):
+                e = steered[1 + 2 * i]
+                if e is not None:
+                    self.add_edge(v, v_new, e)
+                    on_queue(v)
+                e = steered[2 + 2 * i]
+                if e is not None:
+                    self.add_edge(v_new, v, e)
 
     def batch(self, m: int, on_queue: Callable[[int], None], budget: int | None = None) -> int:
-        """Draw ``m`` samples (fewer if the sample budget runs out); returns samples drawn."""
+        """Draw ``m`` samples (fewer if the sample budget runs out); returns samples drawn.
+
+        The same graph, edge ids, failure counts and ``on_queue`` calls as :meth:`extend` for
+        every sample in turn: a sample's vertex is decided (and added) at once, since the
+        next sample's nearest and near vertices depend on it, while the edges of all the
+        batch's samples are built and added at the end (nothing in between reads them), so
+        that the environment is queried once per batch instead of twice per sample."""
         drawn = 0
         _instr.event("batch_start", self, m=m)
+        pendings = []
         for _ in range(m):
             if budget is not None and self.samples >= budget:
                 break
@@ -364,9 +452,41 @@ class Graph:
                 x = self.sampler()
             self.samples += 1
             drawn += 1
-            self.extend(x, on_queue)
+            pendings.append(self._extend_vertex(x))
+        self._extend_edges(pendings, on_queue)
         _instr.event("batch_end", self, drawn=drawn)
         return drawn
+
+
+class _Group:
+    """The edges of one Connect group (:meth:`Graph._connect_group`) on their way to the
+    graph: the connected edges with their pair index and collision coordinates, and the
+    failures met so far."""
+
+    __slots__ = ("n", "edges", "idx", "pos", "fails", "blocked", "checked")
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.edges: list = []
+        self.idx: list[int] = []
+        self.pos: list[np.ndarray] = []
+        self.fails: list[str] = []
+        self.blocked = 0
+        self.checked = False
+
+
+class _Pending:
+    """A sample between :meth:`Graph._extend_vertex` and :meth:`Graph._extend_edges`
+    (``near`` is None when it did not become a vertex)."""
+
+    __slots__ = ("first", "rest", "near", "v_nearest", "v_new")
+
+    def __init__(self, first: _Group) -> None:
+        self.first = first
+        self.rest: _Group | None = None
+        self.near: list[int] | None = None
+        self.v_nearest = -1
+        self.v_new = -1
 
 
 class GoalReach:
