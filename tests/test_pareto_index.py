@@ -29,16 +29,20 @@ def _state(tree: BeliefTree):
             {v: list(ids) for v, ids in tree.at_vertex.items()}, tree.pruned)
 
 
-def _run_both(n, epsilon, rel, batches, make, root_vertex=0):
+def _run_both(n, epsilon, rel, batches, make, root_vertex=0, plain_every=0):
     """Apply the same batches to an indexed and a plain tree; compare after each batch.
-    ``make(rng_values, alive_ids, tree)`` -> candidates (vertex, P, Pt, cost, parent)."""
+    ``make(rng_values, alive_ids, tree)`` -> candidates (vertex, P, Pt, cost, parent).
+    ``plain_every = p > 0``: every ``p``-th batch (and the one after it) of the indexed
+    tree takes its plain path, which adds and prunes nodes at vertices that have regions."""
     plain = BeliefTree(epsilon=epsilon, rel=rel, index=False)
     fast = BeliefTree(epsilon=epsilon, rel=rel, index=True)
     fast.index_min_pairs = 0        # the indexed pass for every batch, however small
     for t in (plain, fast):
         t.add_root(root_vertex, np.eye(n), 0.5 * np.eye(n))
     used_index = False
-    for batch in batches:
+    for t, batch in enumerate(batches):
+        if plain_every:
+            fast.index_min_pairs = 10**9 if t % plain_every in (1, 2) else 0
         all_ids = list(range(len(plain.nodes)))
         cands = make(batch, all_ids, plain)
         if not cands:
@@ -116,6 +120,33 @@ def test_indexed_equals_plain_on_large_sets(n, epsilon, rel, seed):
     assert c[0] > 0 and c[1] > 0            # some blocks skipped, some scanned
     assert max(len(v) for v in plain.at_vertex.values()) > 4 * _BLOCK
     assert fast.pruned > 0
+
+
+@pytest.mark.parametrize("n,epsilon,rel,seed,every", [(2, 0.0, 0.0, 4, 3), (4, 1e-3, 0.0, 5, 4),
+                                                      (4, 0.0, 4e-3, 6, 5)])
+def test_indexed_equals_plain_when_paths_alternate(n, epsilon, rel, seed, every):
+    """The indexed tree alternates between its compiled pass and its plain path (as a
+    planner does with batches above and below ``index_min_pairs``): the nodes the plain
+    path adds and prunes at vertices with regions join those regions later, and every
+    decision stays that of the all-pairs tree."""
+    rng = np.random.default_rng(seed)
+
+    def make(batch, ids, tree):
+        out = []
+        for _ in range(batch):
+            p = ids[int(rng.integers(len(ids)))] if rng.random() < 0.8 else ids[-1]
+            F = rng.integers(-2, 3, (n, n)).astype(float)
+            P = F @ F.T + 0.1 * np.eye(n)
+            Pt = 0.5 * P if rng.random() < 0.5 else (lambda G: G @ G.T)(
+                rng.integers(-1, 2, (n, n)).astype(float))
+            out.append((int(rng.integers(3)), P, Pt,
+                        tree.nodes[p].cost + float(rng.integers(0, 3)), p))
+        return out
+
+    plain, fast = _run_both(n, epsilon, rel, [48] * 30, make, root_vertex=1,
+                            plain_every=every)
+    assert fast.pruned > 0 and fast.index_counters[1] > 0
+    assert max(len(v) for v in plain.at_vertex.values()) > _BLOCK
 
 
 @pytest.mark.slow

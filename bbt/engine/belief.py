@@ -190,7 +190,9 @@ class _Arena:
     bound a superset of the alive members and every skip stays exact.  A region is rebuilt
     (alive ids only) when it is loose -- as many dead or unordered rows as ordered alive
     ones -- or full; the arena is repacked when half of it
-    is abandoned regions.
+    is abandoned regions.  The nodes that the plain (all-pairs) path adds or prunes at a
+    vertex with a region are noted (:meth:`note_added`, :meth:`note_pruned`) and join the
+    region when it is next used, so switching between the two paths does not rebuild it.
     """
 
     def __init__(self, n: int) -> None:
@@ -205,6 +207,9 @@ class _Arena:
         self.bmax = np.zeros((0, 3 + n * (n + 1)))
         #: vertex -> [off, cap, used rows, sorted rows, dead rows]
         self.regions: dict[int, list[int]] = {}
+        #: vertex -> ids the plain path added to a vertex with a region, not yet written
+        self.pending: dict[int, list[int]] = {}
+        self.pending_ids: set[int] = set()
 
     def _resize(self, cap: int) -> None:
         """New arrays of ``cap`` rows with every region packed from 0, in order."""
@@ -255,9 +260,7 @@ class _Arena:
               room: int = 0) -> list[int]:
         """(Re)build ``vertex``'s region from the nodes ``ids`` in k-d order, with room for
         at least ``room`` more."""
-        old = self.regions.pop(vertex, None)
-        if old is not None:
-            self.garbage += old[1]
+        self.drop(vertex)
         ids = ids[_kd_order(_summaries(tree._C[ids], _tri(tree._Pa[ids], tree._Pta[ids]),
                                        self.n))]
         m = ids.size
@@ -283,8 +286,19 @@ class _Arena:
 
     def region(self, vertex: int, tree: BeliefTree, room: int) -> list[int]:
         """``vertex``'s region with room for ``room`` more rows, rebuilt from the vertex's
-        alive nodes when missing, loose or short of room."""
+        alive nodes when missing, loose or short of room; the nodes the plain path added
+        meanwhile (:meth:`note_added`) are appended first."""
         reg = self.regions.get(vertex)
+        late = self.pending.pop(vertex, None)
+        if reg is not None and late:
+            self.pending_ids.difference_update(late)
+            alive = tree._alive
+            late = [i for i in late if alive[i]]
+            if reg[1] - reg[2] >= len(late) + room:
+                self._write(reg, reg[2], np.array(late, dtype=np.int64), tree)
+                reg[2] += len(late)
+            else:
+                reg = None
         if (reg is None or 2 * reg[4] > reg[2] or reg[2] - reg[3] > max(reg[3], 4 * _BLOCK)
                 or reg[1] - reg[2] < room):
             ids = np.array(tree.at_vertex.get(vertex, ()), dtype=np.int64)
@@ -296,6 +310,23 @@ class _Arena:
         old = self.regions.pop(vertex, None)
         if old is not None:
             self.garbage += old[1]
+        late = self.pending.pop(vertex, None)
+        if late:
+            self.pending_ids.difference_update(late)
+
+    def note_added(self, node: BeliefNode) -> None:
+        """A node the plain AppendBelief path added: it joins its vertex's region when the
+        region is next used (:meth:`region`), instead of the region being rebuilt."""
+        if node.vertex in self.regions:
+            self.pending.setdefault(node.vertex, []).append(node.id)
+            self.pending_ids.add(node.id)
+
+    def note_pruned(self, node: BeliefNode) -> None:
+        """A node the plain path pruned: a dead row of its region (the pass reads the alive
+        flags), or one fewer to append."""
+        reg = self.regions.get(node.vertex)
+        if reg is not None and node.id not in self.pending_ids:
+            reg[4] += 1
 
 
 @dataclass(eq=False)
@@ -403,7 +434,7 @@ class BeliefTree:
             self._next_sib[i] = self._first_child[node.parent]
             self._first_child[node.parent] = i
         if self._arena is not None:
-            self._arena.drop(node.vertex)
+            self._arena.note_added(node)
 
     def _members(self, vertex: int) -> np.ndarray:
         """Ids of the alive nodes at ``vertex`` as an array, cached until membership changes."""
@@ -615,9 +646,7 @@ class BeliefTree:
                 node.alive = False
                 node.pruned_at = when
                 hit.add(node.vertex)
-                reg = arena.regions.get(node.vertex)
-                if reg is not None:
-                    reg[4] += 1
+                arena.note_pruned(node)
             alive = self._alive
             for v in hit:
                 lst = self.at_vertex[v]
@@ -642,7 +671,7 @@ class BeliefTree:
             self.at_vertex[node.vertex].remove(nid)
             self._member_arrays.pop(node.vertex, None)
             if self._arena is not None:
-                self._arena.drop(node.vertex)
+                self._arena.note_pruned(node)
             count += 1
             stack.extend(node.children)
         self.pruned += count
