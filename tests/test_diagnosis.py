@@ -130,3 +130,61 @@ def test_cli_prints_diagnosis(capsys):
     assert rc == 1
     out = capsys.readouterr().out
     assert "diagnosis:" in out and "near radius 0.05" in out and "try: planner.max_radius" in out
+
+
+def _record_reference(log, res, eids, edges):
+    """RejectionLog.record as a plain loop over the chance-rejected pairs, one at a time."""
+    import heapq
+
+    import numpy as np
+
+    for i in np.flatnonzero(res.reason == 1).tolist():
+        log.chance += 1
+        p, eid, k, e = float(res.max_prob[i]), eids[i], int(res.worst_step[i]), edges[i]
+        rec = log.per_edge.get(eid)
+        if rec is None:
+            log.per_edge[eid] = [1, p]
+        else:
+            rec[0] += 1
+            rec[1] = min(rec[1], p)
+        if len(log.points) < log.max_points:
+            log.points.append((float(e.pos[k, 0]), float(e.pos[k, 1])))
+        if len(log._tight) < log.keep or p < -log._tight[0][0]:
+            item = (-p, log._tie, {"prob": p, "edge": eid, "step": k, "steps": int(e.T),
+                                   "position": [float(v) for v in e.pos[k]]})
+            log._tie += 1
+            if len(log._tight) < log.keep:
+                heapq.heappush(log._tight, item)
+            else:
+                heapq.heapreplace(log._tight, item)
+
+
+def test_rejection_log_matches_the_one_by_one_loop():
+    """The vectorised RejectionLog.record keeps what the pair-by-pair loop keeps: counts
+    and least probabilities per edge (in order of first appearance), the first
+    ``max_points`` positions and the ``keep`` tightest rejections (with their tie order),
+    over chunks with repeated edges, ties and a points cap reached mid-chunk."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from bbt.engine.diagnosis import RejectionLog
+
+    rng = np.random.default_rng(7)
+    edges = [SimpleNamespace(T=int(t), pos=rng.uniform(0, 9, (int(t) + 1, 2)))
+             for t in rng.integers(3, 12, 15)]
+    fast, ref = RejectionLog(keep=4, max_points=70), RejectionLog(keep=4, max_points=70)
+    for _ in range(12):
+        N = int(rng.integers(1, 30))
+        pick = rng.integers(0, len(edges), N).tolist()
+        es = [edges[j] for j in pick]
+        probs = np.round(rng.uniform(0.01, 0.3, N), 2)          # ties
+        res = SimpleNamespace(reason=rng.choice([0, 1, 1, 2], N), max_prob=probs,
+                              worst_step=np.array([int(rng.integers(0, e.T + 1)) for e in es]))
+        fast.record(res, pick, es)
+        _record_reference(ref, res, pick, es)
+        assert fast.chance == ref.chance
+        assert list(fast.per_edge.items()) == list(ref.per_edge.items())
+        assert fast.points == ref.points
+        assert fast.tightest == ref.tightest and fast._tie == ref._tie
+    assert len(ref.points) == 70 and ref.chance > 70

@@ -631,3 +631,42 @@ def test_compiled_time_varying_recursion_equals_numpy():
     np.testing.assert_allclose(compiled.cost, twin.cost, rtol=1e-10)
     np.testing.assert_allclose(compiled.max_prob, twin.max_prob, atol=1e-12)
     np.testing.assert_array_equal(compiled.reason, twin.reason)
+
+
+def test_edge_store_gathers_each_edges_own_arrays(model, steer):
+    """The propagator's edge store (per-step data concatenated, gathered per batch) holds
+    each edge's own arrays, padded as the batch expects, and a batch gives bitwise the same
+    result whether its edges were registered earlier (in other batches, other orders) or
+    are new to a fresh propagator."""
+    import dataclasses
+
+    env = Environment(BIG_BOUNDS, [box(0.5, 0.4, 4.0, 3.0)], default_noise_std=0.5)
+    g = Graph(steer, env, model, Sampler(-np.ones(4), np.ones(4), env, model.position, seed=0))
+    rng = np.random.default_rng(3)
+    edges = []
+    while len(edges) < 6:
+        st = g.steer(np.r_[rng.uniform(-1, 6, 2), 0, 0], np.r_[rng.uniform(-1, 6, 2), 0, 0])
+        if st is not None:
+            edges.append(st[1])
+    edges.append(dataclasses.replace(edges[0], depth=None))        # no margin data
+    chance = MonteCarloChance(env, 0.05, samples=500, seed=1)
+    used = Propagator(model, R_CTRL, chance, margin_sigma=1.0)
+    used.batch(np.stack([np.eye(4)] * 3), np.stack([0.5 * np.eye(4)] * 3), edges[4::-2])
+    batch = [edges[i] for i in (3, 1, 3, 0, 5, 2, 1, 4, 6)]
+    P0 = np.stack([(0.01 + 0.02 * i) * np.eye(4) for i in range(len(batch))])
+    a = used.batch(P0, 0.5 * P0, batch)
+    b = Propagator(model, R_CTRL, chance, margin_sigma=1.0).batch(P0, 0.5 * P0, batch)
+    for f in ("ok", "P", "Pt", "cost", "max_prob", "reason", "worst_step"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert a.steps == b.steps
+    st = used.store
+    for e in edges:
+        r = st.row_of[id(e)]
+        s0, T = int(st.start[r]), int(st.T[r])
+        assert T == e.T and st.cost[r] == e.cost and st.has_depth[r] == (e.depth is not None)
+        np.testing.assert_array_equal(st.noise_var[s0:s0 + T + 1], e.noise_var)
+        np.testing.assert_array_equal(st.pos[s0:s0 + T + 1], e.pos)
+        np.testing.assert_array_equal(st.clear[s0:s0 + T + 1], e.clearance)
+        if e.depth is not None:
+            np.testing.assert_array_equal(st.depth[s0:s0 + T + 1], e.depth)
+    assert st.noise_var[0] == 0 and st.clear[0] == np.inf and st.depth[0] == np.inf

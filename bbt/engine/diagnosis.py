@@ -54,28 +54,55 @@ class RejectionLog:
             return
         self.chance += int(bad.size)
         worst = res.worst_step
-        probs = res.max_prob
-        for i in bad.tolist():
-            p = float(probs[i])
-            eid = eids[i]
-            k = int(worst[i]) if worst is not None else 0
-            e = edges[i]
-            rec = self.per_edge.get(eid)
-            if rec is None:
-                self.per_edge[eid] = [1, p]
-            else:
-                rec[0] += 1
-                rec[1] = min(rec[1], p)
-            if len(self.points) < self.max_points:
-                self.points.append((float(e.pos[k, 0]), float(e.pos[k, 1])))
-            if len(self._tight) < self.keep or p < -self._tight[0][0]:
-                item = (-p, self._tie, {"prob": p, "edge": eid, "step": k, "steps": int(e.T),
+        probs = res.max_prob[bad]
+        steps = (worst[bad] if worst is not None else np.zeros(bad.size, dtype=int)).tolist()
+        be = [eids[i] for i in bad.tolist()]
+        # per edge: count and least probability, edges in order of first appearance
+        per_edge = self.per_edge
+        if len(set(be)) == len(be):
+            for eid, p in zip(be, probs.tolist(), strict=True):
+                rec = per_edge.get(eid)
+                if rec is None:
+                    per_edge[eid] = [1, p]
+                else:
+                    rec[0] += 1
+                    rec[1] = min(rec[1], p)
+        else:
+            ua, first, inv, cnt = np.unique(np.asarray(be), return_index=True,
+                                            return_inverse=True, return_counts=True)
+            low = np.full(ua.size, np.inf)
+            np.minimum.at(low, inv.reshape(-1), probs)
+            for j in np.argsort(first, kind="stable").tolist():
+                eid, c, p = int(ua[j]), int(cnt[j]), float(low[j])
+                rec = per_edge.get(eid)
+                if rec is None:
+                    per_edge[eid] = [c, p]
+                else:
+                    rec[0] += c
+                    rec[1] = min(rec[1], p)
+        room = self.max_points - len(self.points)
+        for j in range(min(room, bad.size)):
+            e = edges[bad[j]]
+            k = steps[j]
+            self.points.append((float(e.pos[k, 0]), float(e.pos[k, 1])))
+        # the keep least probabilities: the bar only falls, so a rejection at or above
+        # the bar of the full heap at the start can never enter
+        tight = self._tight
+        cand = range(bad.size)
+        if len(tight) >= self.keep:
+            cand = np.flatnonzero(probs < -tight[0][0]).tolist()
+        for j in cand:
+            p = float(probs[j])
+            if len(tight) < self.keep or p < -tight[0][0]:
+                i, k = int(bad[j]), steps[j]
+                e = edges[i]
+                item = (-p, self._tie, {"prob": p, "edge": be[j], "step": k, "steps": int(e.T),
                                         "position": [float(v) for v in e.pos[k]]})
                 self._tie += 1
-                if len(self._tight) < self.keep:
-                    heapq.heappush(self._tight, item)
+                if len(tight) < self.keep:
+                    heapq.heappush(tight, item)
                 else:
-                    heapq.heapreplace(self._tight, item)
+                    heapq.heapreplace(tight, item)
 
     def goal(self, prob: float | None, P: np.ndarray) -> None:
         """A goal belief that failed the goal constraint."""

@@ -162,7 +162,11 @@ class Propagator:
             else:
                 self.ekf = True
         self.ny = int(self.sensor.ny) if self.ekf else self.C.shape[0]
+        self.c_is_identity = ((not self.ekf) and self.C.shape == (self.n, self.n)
+                              and bool(np.array_equal(self.C, np.eye(self.n))))
         self._tv_cache: dict[int, tuple] = {}
+        self._gain_cache: dict[int, tuple] = {}
+        self.store = _EdgeStore(len(self.marg), self.n)
 
     @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
@@ -204,8 +208,112 @@ class Propagator:
         self._tv_cache[key] = (edge, arrays)
         return arrays
 
+    def gain_arrays(self, K: np.ndarray):
+        """``(A + B K, K' (dt R) K)`` of a constant gain, computed once per gain object."""
+        hit = self._gain_cache.get(id(K))
+        if hit is not None and hit[0] is K:
+            return hit[1]
+        arrays = (self.model.A + self.model.B @ K, K.T @ self.dtR @ K)
+        self._gain_cache[id(K)] = (K, arrays)
+        return arrays
+
     def reference(self, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData) -> PathBeliefs:
         return propagate_reference(self, P0, Pt0, edge)
+
+
+class _EdgeStore:
+    """The per-step data of every edge a :class:`Propagator` has propagated along, in
+    concatenated arrays, and its scalars by row: a batch gathers its padded ``(N, Tmax +
+    1)`` arrays with one fancy index each instead of concatenating every edge's arrays.
+
+    Row 0 of the step arrays is the padding beyond an edge's end (noise variance 0,
+    position 0, clearance and depth ``inf``).  Edges are registered on first use (by
+    identity; the store keeps them, so identities stay unique) and their arrays are read
+    then: an :class:`EdgeData` is not to be modified after it has been propagated along
+    (as for :meth:`Propagator.tv_arrays`)."""
+
+    def __init__(self, nm: int, n: int) -> None:
+        self.nm, self.n = nm, n
+        self.row_of: dict[int, int] = {}
+        self.edges: list[EdgeData] = []
+        self.rows = 0
+        self.T = np.zeros(0, dtype=np.int64)
+        self.start = np.zeros(0, dtype=np.int64)
+        self.cost = np.zeros(0)
+        self.out_var = np.zeros(0)
+        self.has_depth = np.zeros(0, dtype=bool)
+        self.gid = np.zeros(0, dtype=np.int64)      # constant-gain group, -1: time-varying
+        self._gains: list[np.ndarray] = []
+        self.steps = 1
+        self.noise_var = np.zeros(1)
+        self.pos = np.zeros((1, nm))
+        self.clear = np.full(1, np.inf)
+        self.depth = np.full(1, np.inf)
+
+    def _gain_id(self, e: EdgeData) -> int:
+        if not e.time_invariant:
+            return -1
+        K = e.K
+        for j, G in enumerate(self._gains):
+            if G is K:
+                return j
+        for j, G in enumerate(self._gains):
+            if np.array_equal(K, G):
+                return j
+        self._gains.append(K)
+        return len(self._gains) - 1
+
+    @staticmethod
+    def _grow(a: np.ndarray, size: int, fill) -> np.ndarray:
+        if size <= a.shape[0]:
+            return a
+        out = np.full((max(size, 2 * a.shape[0]), *a.shape[1:]), fill, dtype=a.dtype)
+        out[:a.shape[0]] = a
+        return out
+
+    def lookup(self, edges) -> np.ndarray:
+        """The rows of ``edges`` (registering the new ones)."""
+        get = self.row_of.get
+        rows = [get(id(e), -1) for e in edges]
+        if -1 in rows:
+            new = {}
+            for e, r in zip(edges, rows, strict=True):
+                if r < 0:
+                    new.setdefault(id(e), e)
+            self._register(list(new.values()))
+            rows = [get(id(e)) for e in edges]
+        return np.array(rows, dtype=np.int64)
+
+    def _register(self, new: list[EdgeData]) -> None:
+        k = len(new)
+        r0, s0 = self.rows, self.steps
+        lens = [int(e.T) + 1 for e in new]
+        total = sum(lens)
+        for name, fill in (("T", 0), ("start", 0), ("cost", 0.0), ("out_var", np.nan),
+                           ("has_depth", False), ("gid", -1)):
+            setattr(self, name, self._grow(getattr(self, name), r0 + k, fill))
+        self.T[r0:r0 + k] = [e.T for e in new]
+        self.start[r0:r0 + k] = s0 + np.cumsum([0, *lens[:-1]])
+        self.cost[r0:r0 + k] = [e.cost for e in new]
+        self.out_var[r0:r0 + k] = np.array([e.out_var for e in new], dtype=float)
+        self.has_depth[r0:r0 + k] = [e.depth is not None for e in new]
+        self.gid[r0:r0 + k] = [self._gain_id(e) for e in new]
+        for name, fill in (("noise_var", 0.0), ("pos", 0.0), ("clear", np.inf),
+                           ("depth", np.inf)):
+            setattr(self, name, self._grow(getattr(self, name), s0 + total, fill))
+        self.noise_var[s0:s0 + total] = np.concatenate([e.noise_var for e in new])
+        self.pos[s0:s0 + total] = np.concatenate([e.pos for e in new])
+        self.clear[s0:s0 + total] = np.concatenate([e.clearance for e in new])
+        with_depth = [e for e in new if e.depth is not None]
+        if with_depth:
+            at = self.start[r0:r0 + k][self.has_depth[r0:r0 + k]]
+            idx = np.concatenate([a + np.arange(int(e.T) + 1)
+                                  for a, e in zip(at.tolist(), with_depth, strict=True)])
+            self.depth[idx] = np.concatenate([e.depth for e in with_depth])
+        for j, e in enumerate(new):
+            self.row_of[id(e)] = r0 + j
+        self.edges += new
+        self.rows, self.steps = r0 + k, s0 + total
 
 
 def _sym(X: np.ndarray) -> np.ndarray:
@@ -272,55 +380,51 @@ def propagate_batch(
     """
     N = len(edges)
     n, ny = prop.n, prop.ny
-    out_P = np.empty((N, n, n))
-    out_Pt = np.empty((N, n, n))
-    cost = np.array([e.cost for e in edges], dtype=float)
     if N == 0:
-        return BatchResult(np.zeros(0, bool), out_P, out_Pt, cost, np.zeros(0), np.zeros(0, int), 0,
-                           np.zeros(0, int))
-    Ts = np.array([e.T for e in edges])
+        return BatchResult(np.zeros(0, bool), np.empty((0, n, n)), np.empty((0, n, n)),
+                           np.zeros(0), np.zeros(0), np.zeros(0, int), 0, np.zeros(0, int))
+    # the edges' per-step data and scalars, from the propagator's store (row per edge)
+    store = prop.store
+    erow = store.lookup(edges)
+    cost = store.cost[erow]
+    Ts = store.T[erow]
     order = np.argsort(-Ts, kind="stable")
     Ts_sorted = Ts[order]
     Tmax = int(Ts_sorted[0])
     Pt = np.array(Pt0, dtype=float)[order]
     Ph = np.array(P0, dtype=float)[order] - Pt
-    sorted_edges = [edges[i] for i in order]
-
-    # Stacked per-step data, padded to Tmax: once per distinct edge of the batch (the
-    # nodes of a vertex share its out-edges), then gathered per pair.
-    slot: dict[int, int] = {}
-    eidx = np.array([slot.setdefault(id(e), len(slot)) for e in sorted_edges], dtype=np.int64)
-    uniq = [None] * len(slot)
-    for j, e in zip(eidx.tolist(), sorted_edges, strict=True):
-        uniq[j] = e
-    U = len(uniq)
-    noise_var = np.zeros((U, Tmax + 1))
-    nm = len(prop.marg)
-    pos = np.zeros((U, Tmax + 1, nm))
-    clear = np.full((U, Tmax + 1), np.inf)
-    margin = prop.margin_sigma > 0 and all(e.depth is not None for e in uniq)
+    srow = erow[order]
+    # padded to Tmax: step k of pair i is row start + k of the store while k <= T_i, the
+    # padding row 0 beyond
+    ks = np.arange(Tmax + 1)
+    within = ks[None, :] <= Ts_sorted[:, None]
+    sidx = np.where(within, store.start[srow][:, None] + ks[None, :], 0)
+    noise_var = store.noise_var[sidx]
+    pos = store.pos[sidx]
+    clear = store.clear[sidx]
+    margin = prop.margin_sigma > 0 and bool(store.has_depth[srow].all())
     if margin:
-        depth = np.full((U, Tmax + 1), np.inf)
-        out_var = np.array([e.out_var for e in sorted_edges], dtype=float)[:, None, None]
-    # scatter the per-edge arrays (edge j fills row j, columns 0..T_j) in one call each
-    lens = np.array([e.T for e in uniq]) + 1
-    rows = np.repeat(np.arange(U), lens)
-    cols = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-    noise_var[rows, cols] = np.concatenate([e.noise_var for e in uniq])
-    pos[rows, cols] = np.concatenate([e.pos for e in uniq])
-    clear[rows, cols] = np.concatenate([e.clearance for e in uniq])
-    if margin:
-        depth[rows, cols] = np.concatenate([e.depth for e in uniq])
-        depth = depth[eidx]
-    noise_var, pos, clear = noise_var[eidx], pos[eidx], clear[eidx]
+        depth = store.depth[sidx]
+        out_var = store.out_var[srow][:, None, None]
     # The constant-gain fast path needs one gain for the whole batch.
-    K0 = sorted_edges[0].K
-    tv = not all(e.time_invariant and (e.K is K0 or np.array_equal(e.K, K0))
-                 for e in sorted_edges)
-    R = prop.dtR
+    gid = store.gid[srow]
+    tv = not (gid[0] >= 0 and bool((gid == gid[0]).all()))
+    ekf = prop.ekf
+    if tv or ekf:
+        # once per distinct edge of the batch (the nodes of a vertex share its out-edges),
+        # in the order of first appearance; pair i uses row eidx[i]
+        urow, first, eidx = np.unique(srow, return_index=True, return_inverse=True)
+        rank = np.argsort(first, kind="stable")
+        urow = urow[rank]
+        eidx = np.argsort(rank)[eidx.reshape(-1)].astype(np.int64)
+        uniq = [store.edges[r] for r in urow.tolist()]
+        U = len(uniq)
+        lens = store.T[urow] + 1
+        rows = np.repeat(np.arange(U), lens)
+        cols = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
     if tv:
         # per-edge A, A + B K, G G' and the weighted K' R K (cached on the propagator),
-        # stacked once per distinct edge; pair i uses row eidx[i]
+        # stacked once per distinct edge
         A = np.zeros((U, Tmax, n, n))
         Acl = np.zeros((U, Tmax, n, n))
         GG = np.zeros((U, Tmax, n, n))
@@ -332,21 +436,12 @@ def propagate_batch(
             GG[j, : e.T] = GGe
             KRK[j, : e.T] = KRKe
     else:
-        # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
-        # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
-        Kc = sorted_edges[0].K
+        Kc = edges[int(order[0])].K
         A_c = prop.model.A
-        Acl_c = A_c + prop.model.B @ Kc
-        KA_T = np.kron(A_c, A_c).T
-        KAcl_T = np.kron(Acl_c, Acl_c).T
-        KRK_flat = (Kc.T @ R @ Kc).T.reshape(-1)
-        GG_flat = prop.GG.reshape(-1)
+        Acl_c, KRK_c = prop.gain_arrays(Kc)
     C = prop.C
-    eye_ny = np.eye(ny)
-    ekf = prop.ekf
-    c_is_identity = (not ekf) and C.shape == (n, n) and np.array_equal(C, np.eye(n))
+    c_is_identity = prop.c_is_identity
     if ekf:
-        # per distinct edge, like the other per-step data; pair i reads row eidx[i]
         Hs, Vs, Gs, DGs, has_g = _stack_sensor(uniq, rows, cols, U, Tmax, n, ny)
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
@@ -360,7 +455,7 @@ def propagate_batch(
         compiled = _kernels.propagate_time_invariant(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
-            A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
+            A_c, Acl_c, prop.GG, KRK_c)
     elif tv and c_is_identity and plain:
         compiled = _kernels.propagate_time_varying(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
@@ -371,9 +466,7 @@ def propagate_batch(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, marg,
             A if tv else A_c, Acl if tv else Acl_c, GG if tv else prop.GG,
-            KRK if tv else Kc.T @ R @ Kc, tv, eidx=eidx if tv else None)
-    ix = np.ix_(prop.pos, prop.pos)
-    ixm = np.ix_(marg, marg)
+            KRK if tv else KRK_c, tv, eidx=eidx if tv else None)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
@@ -384,6 +477,16 @@ def propagate_batch(
         fb_cost = np.zeros(N)
         steps = 0
         Tmax_loop = Tmax
+        ix = np.ix_(prop.pos, prop.pos)
+        ixm = np.ix_(marg, marg)
+        eye_ny = np.eye(ny)
+        if not tv:
+            # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
+            # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
+            KA_T = np.kron(A_c, A_c).T
+            KAcl_T = np.kron(Acl_c, Acl_c).T
+            KRK_flat = KRK_c.T.reshape(-1)
+            GG_flat = prop.GG.reshape(-1)
     active = N
     for k in range(Tmax_loop):
         while active > 0 and Ts_sorted[active - 1] <= k:
@@ -444,8 +547,8 @@ def propagate_batch(
     bad |= ~finite
 
     # Chance constraint at steps 1..T of every pair, in one call.
-    ks = np.arange(Tmax + 1)[None, :]
-    mask = (ks >= 1) & (ks <= Ts_sorted[:, None])
+    mask = within
+    mask[:, 0] = False
     mask &= ~bad[:, None]
     probs = np.zeros((N, Tmax + 1))
     if mask.any():

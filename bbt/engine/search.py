@@ -329,37 +329,48 @@ class BeliefPlanner:
         the results are appended in node order (least cost first), skipping those whose
         source node was pruned meanwhile.  Returns the nodes that were added.
         """
-        pairs: list[tuple[BeliefNode, int]] = []
-        first = 0
+        graph_out, gedges, tree = self.graph.out, self.graph.edges, self.tree
+        reexpand = self.settings.reexpand
+        src: list[BeliefNode] = []          # pair p: node src[p] along edge eids[p]
+        eids: list[int] = []
         for nd in nodes:
             if nd.alive:
-                out = self.graph.out[nd.vertex]
-                if not self.settings.reexpand:
-                    first = nd.expanded
-                pairs.extend((nd, eid) for eid in out[first:])
+                out = graph_out[nd.vertex]
+                first = 0 if reexpand else nd.expanded
+                if len(out) > first:
+                    eids += out[first:]
+                    src += [nd] * (len(out) - first)
                 nd.expanded = len(out)
         added: list[BeliefNode] = []
         chunk = self.settings.chunk
-        for start in range(0, len(pairs), chunk):
-            part = [p for p in pairs[start:start + chunk] if p[0].alive]
-            if not part:
-                continue
-            edges = [self.graph.edges[eid].data for _, eid in part]
-            res = self.prop.batch(np.stack([nd.P for nd, _ in part]),
-                                  np.stack([nd.Pt for nd, _ in part]), edges)
-            self.stats.propagations += len(part)
+        for start in range(0, len(eids), chunk):
+            part_src, part_eids = src[start:start + chunk], eids[start:start + chunk]
+            if not all(nd.alive for nd in part_src):
+                keep = [i for i, nd in enumerate(part_src) if nd.alive]
+                if not keep:
+                    continue
+                part_src = [part_src[i] for i in keep]
+                part_eids = [part_eids[i] for i in keep]
+            ids = [nd.id for nd in part_src]
+            edges = [gedges[eid].data for eid in part_eids]
+            P0, Pt0 = tree.covariances(ids)
+            res = self.prop.batch(P0, Pt0, edges)
+            self.stats.propagations += len(part_src)
             self.stats.steps += res.steps
             ok = np.flatnonzero(res.ok)
-            for i in np.flatnonzero(~res.ok).tolist():
-                self.stats.rejected[REASONS[int(res.reason[i])]] += 1
-            self.stats.log.record(res, [eid for _, eid in part], edges)
+            if ok.size < len(part_src):
+                counts = np.bincount(res.reason[~res.ok], minlength=len(REASONS)).tolist()
+                for code, c in enumerate(counts):
+                    if c:
+                        self.stats.rejected[REASONS[code]] += c
+            self.stats.log.record(res, part_eids, edges)
             if ok.size:
-                ges = [self.graph.edges[part[i][1]] for i in ok.tolist()]
-                srcs = [part[i][0] for i in ok.tolist()]
-                new_nodes, status = self.tree.append_batch(
+                okl = ok.tolist()
+                ges = [gedges[part_eids[i]] for i in okl]
+                new_nodes, status = tree.append_batch(
                     [ge.target for ge in ges], res.P[ok], res.Pt[ok],
-                    np.array([nd.cost for nd in srcs]) + res.cost[ok],
-                    [nd.id for nd in srcs], [ge.id for ge in ges], res.max_prob[ok])
+                    tree.costs(ids)[ok] + res.cost[ok],
+                    [ids[i] for i in okl], [ge.id for ge in ges], res.max_prob[ok])
                 self.stats.rejected["dominated"] += int(np.count_nonzero(status == DOMINATED))
                 for new in new_nodes:
                     if new is not None:
