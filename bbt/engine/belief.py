@@ -533,23 +533,26 @@ class BeliefTree:
         (bm, am), (bc_, ac_) = rels
 
         def per_candidate(mask, first, second):
-            """For each candidate the list of ``second[p]`` over the pairs ``p`` with
-            ``mask[p]`` and ``first[p]`` = that candidate (slices of one sorted list)."""
+            """For each candidate with such pairs, the list of ``second[p]`` over the pairs
+            ``p`` with ``mask[p]`` and ``first[p]`` = that candidate (slices of one sorted
+            list, in pair order)."""
             hit = np.flatnonzero(mask)
             if hit.size == 0:
-                return None
+                return {}
             f = first[hit]
             o = np.argsort(f, kind="stable")
+            fs = f[o]
             vals = second[hit][o].tolist()
-            cut = np.searchsorted(f[o], np.arange(k + 1)).tolist()
-            return [vals[cut[i]:cut[i + 1]] for i in range(k)]
+            cut = (np.flatnonzero(fs[1:] != fs[:-1]) + 1).tolist()
+            starts, ends = [0, *cut], [*cut, len(vals)]
+            return {c: vals[a:b] for c, a, b in zip(fs[starts].tolist(), starts, ends,
+                                                    strict=True)}
 
         # relation lists: dominated by members / dominates members / by and over candidates
-        none: list = [()] * k
-        dom_by_mem = per_candidate(bm, ci, mem) or none
-        doms_mem = per_candidate(am, ci, mem) or none
-        dom_by_cand = per_candidate(bc_, ai_a, bj_a) or none
-        doms_cand = per_candidate(ac_, ai_a, bj_a) or none
+        dom_by_mem = per_candidate(bm, ci, mem)
+        doms_mem = per_candidate(am, ci, mem)
+        dom_by_cand = per_candidate(bc_, ai_a, bj_a)
+        doms_cand = per_candidate(ac_, ai_a, bj_a)
 
         nodes = self.nodes
         out: list[BeliefNode | None] = [None] * k
@@ -559,14 +562,14 @@ class BeliefTree:
             if not nodes[parent].alive:
                 status[i] = SKIPPED
                 continue
-            if any(nodes[j].alive for j in dom_by_mem[i]) or any(
-                    out[j] is not None and out[j].alive for j in dom_by_cand[i]):
+            if any(nodes[j].alive for j in dom_by_mem.get(i, ())) or any(
+                    out[j] is not None and out[j].alive for j in dom_by_cand.get(i, ())):
                 status[i] = DOMINATED
                 continue
-            for j in doms_mem[i]:
+            for j in doms_mem.get(i, ()):
                 if nodes[j].alive:
                     self.prune(j)
-            for j in doms_cand[i]:
+            for j in doms_cand.get(i, ()):
                 if out[j] is not None and out[j].alive:
                     self.prune(out[j].id)
             if not nodes[parent].alive:
@@ -678,6 +681,14 @@ class BeliefTree:
         return count
 
     # -- queries --------------------------------------------------------------------------
+    def covariances(self, ids) -> tuple[np.ndarray, np.ndarray]:
+        """``P`` and ``P~`` of the nodes ``ids`` (stacked copies, in that order)."""
+        return self._Pa[ids], self._Pta[ids]
+
+    def costs(self, ids) -> np.ndarray:
+        """The costs of the nodes ``ids``."""
+        return self._C[ids]
+
     def alive_at(self, vertex: int) -> list[BeliefNode]:
         return [self.nodes[i] for i in self.at_vertex.get(vertex, [])]
 
