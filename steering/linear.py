@@ -353,6 +353,14 @@ class ClosedFormLinear:
             np.concatenate((Umap, -UmapA), axis=2).reshape(Ts.size * n, 2 * n)
         )
         self._gains_cache: dict[int, np.ndarray] = {}
+        # per horizon index i (T = Ts[i]): the views _edge_at multiplies with (the same
+        # slices of the same arrays, made once)
+        self._at = []
+        for i, T in enumerate(Ts.tolist()):
+            rows = (T + 1) * n
+            self._at.append((T, bool(math.isfinite(penalty[i])), Apow[T], Umap[i],
+                             SV[offsets[i]:offsets[i + 1]], self._Apow_flat[:rows],
+                             self._Gamma[:rows, :T * m]))
 
     # ------------------------------------------------------------------ connect
 
@@ -439,39 +447,42 @@ class ClosedFormLinear:
             Z = (np.concatenate((XB, XA), axis=1) @ self._Zmap.T).reshape(len(pairs), -1, n)
             J = self.dt * np.einsum("pti,pti->pt", Z, Z) + self._penalty
             best = np.argmin(J, axis=1)
-        out = []
-        for p, i in enumerate(best.tolist()):
-            if not math.isfinite(J[p, i]):
-                out.append(ConnectFailure("non_finite", "the cost is not finite for any T"))
-            else:
-                out.append(self._edge_for(XA[p], XB[p], i))
+            out = []
+            Jb = J[np.arange(len(pairs)), best].tolist()
+            for p, i in enumerate(best.tolist()):
+                if not math.isfinite(Jb[p]):
+                    out.append(ConnectFailure("non_finite",
+                                              "the cost is not finite for any T"))
+                else:
+                    out.append(self._edge_at(XA[p], XB[p], i))
         return out
 
     def _edge_for(self, x_a, x_b, i: int) -> Edge | ConnectFailure:
         """The edge of horizon ``self._Ts[i]`` from ``x_a`` to ``x_b``."""
-        n, m = self.n, self.m
         with np.errstate(all="ignore"):
-            T = int(self._Ts[i])
-            if not math.isfinite(self._penalty[i]):
-                return ConnectFailure(
-                    "singular_gramian", f"W_T is numerically singular for T={T}"
-                )
+            return self._edge_at(x_a, x_b, i)
 
-            AT_xa = self._Apow[T] @ x_a
-            c = self._Umap[i] @ (x_b - AT_xa)
-            energy = float(c @ c)
-            u = self._SV[self._offsets[i]:self._offsets[i + 1]] @ c
-            controls = u.reshape(T, m)
-            rows = (T + 1) * n
-            states = self._Apow_flat[:rows] @ x_a
-            states += self._Gamma[:rows, :T * m] @ u
-            states = states.reshape(T + 1, n)
+    def _edge_at(self, x_a, x_b, i: int) -> Edge | ConnectFailure:
+        """:meth:`_edge_for` (the caller silences floating-point warnings)."""
+        T, valid, AT, Um, SVi, Ap, Ga = self._at[i]
+        if not valid:
+            return ConnectFailure(
+                "singular_gramian", f"W_T is numerically singular for T={T}"
+            )
+        AT_xa = AT @ x_a
+        c = Um @ (x_b - AT_xa)
+        energy = float(c @ c)
+        u = SVi @ c
+        controls = u.reshape(T, self.m)
+        states = Ap @ x_a
+        states += Ga @ u
+        states = states.reshape(T + 1, self.n)
 
-            finite = math.isfinite(energy) and math.isfinite(states.sum())
-            if finite:
-                r = states[T] - x_b
-                miss2 = float(r @ r)
-                scale2 = float(x_b @ x_b + AT_xa @ AT_xa)
+        finite = math.isfinite(energy) and math.isfinite(states.sum())
+        if finite:
+            r = states[T] - x_b
+            miss2 = float(r @ r)
+            scale2 = float(x_b @ x_b + AT_xa @ AT_xa)
         if not finite:
             return ConnectFailure("non_finite", f"non-finite result for T={T}")
         if miss2 > _REACH_RTOL**2 * scale2 and miss2 > 0.0:
