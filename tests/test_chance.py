@@ -432,3 +432,45 @@ def test_compiled_kernel_equals_numpy_path(monkeypatch, decide):
     assert _kernels.mc_tail_counts(ncv, means[:2], covs[:2, 0, 0], covs[:2, 1, 0],
                                    covs[:2, 1, 1], np.zeros(2), np.ones(2), mc._z0,
                                    mc._z1) is None
+
+
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+@pytest.mark.parametrize("decide", [False, True])
+def test_fused_monte_carlo_kernel_equals_its_numpy_twin(decide, monkeypatch):
+    """The fused compiled pass (Cholesky factor, skip, tail start, radial bound, capped
+    count) gives bitwise the probabilities and the points-tested count of the unfused path
+    (compiled tail counts) and the probabilities of the NumPy path, on steps that are
+    skipped, decided by the radial bound, inside obstacles, singular or degenerate, on a
+    map with boxes, a convex polygon and the bounds."""
+    from bbt.engine import kernels as _kernels
+
+    env = Environment([[0.0, 10.0], [0.0, 10.0]],
+                      [box(2, 2, 4, 6), polygon([(6, 1), (9, 2), (7, 4)])],
+                      default_noise_std=1.0)
+    rng = np.random.default_rng(11)
+    S = 600
+    mu = rng.uniform(-0.5, 10.5, (S, 2))
+    F = rng.normal(0, 1, (S, 2, 2)) * rng.choice([1e-3, 0.05, 0.3, 1.0], (S, 1, 1))
+    cov = F @ np.swapaxes(F, 1, 2)
+    cov[::7, 1] = cov[::7, 0] = 0.0                     # singular / zero covariances
+    cov[::11, 1, 1] = 0.0
+    cov[::11, 0, 1] = cov[::11, 1, 0] = 0.0
+    clr = env.clearance(mu)
+    mc = lambda: MonteCarloChance(env, 0.05, samples=800, seed=3)  # noqa: E731
+    fused = mc()
+    calls = []
+    kern = _kernels.mc_decide
+    monkeypatch.setattr(_kernels, "mc_decide", lambda *a: calls.append(1) or kern(*a))
+    p_fused = fused.probabilities(mu, cov, clr, decide=decide)
+    assert calls
+    monkeypatch.setattr(_kernels, "mc_decide", lambda *a: None)
+    unfused = mc()
+    p_unfused = unfused.probabilities(mu, cov, clr, decide=decide)
+    np.testing.assert_array_equal(p_fused, p_unfused)
+    assert fused.points_tested == unfused.points_tested > 0
+    with _kernels.use("numpy"):
+        p_numpy = mc().probabilities(mu, cov, clr, decide=decide)
+    np.testing.assert_array_equal(p_fused, p_numpy)
+    assert (p_fused == 0).any() and (p_fused >= 0.05).any()
+    assert ((p_fused > 0) & (p_fused < 0.05)).any()

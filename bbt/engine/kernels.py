@@ -174,6 +174,140 @@ def mc_tail_counts(env, mu, l11, l21, l22, start, limit, z0, z1):
         np.asarray(start, dtype=np.int64), np.asarray(limit, dtype=np.int64), z0, z1, *geo)
 
 
+def _mc_geometry(env):
+    """The environment as the Monte Carlo kernels read it (cached on ``env``), or None for
+    non-convex obstacles."""
+    if env._ncv_idx.size:
+        return None
+    geo = getattr(env, "_kernel_geometry", None)
+    if geo is None:
+        mc_tail_counts(env, np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0),
+                       np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(1), np.zeros(1))
+        geo = env._kernel_geometry
+    return geo
+
+
+def _mc_decide(mu, cov, clr, norms, z0, z1, radius, tol4, delta, decide, xmin, xmax, ymin,
+               ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
+    """:meth:`bbt.plugins.chance.MonteCarloChance.probabilities` for 2-D point robots with
+    clearances, fused per step: the closed-form Cholesky factor (:func:`~bbt.plugins.
+    chance.chol2`), the exact skip by the clearance, the start of the norm-sorted tail that
+    can collide, the radial bound (with ``decide``) and the count of the tail's hits (up to
+    ``ceil(delta N)`` with ``decide``), with the same floating-point operations in the same
+    order as the NumPy twin.  Returns the probability per step and the points tested."""
+    S = mu.shape[0]
+    N = z0.shape[0]
+    nb = boxes.shape[0]
+    ng = gen_bbox.shape[0]
+    prob = np.zeros(S)
+    tested = 0
+    lim = N + 1
+    if decide:
+        lim = max(int(np.ceil(delta * N)), 1)
+    for s in range(S):
+        a = cov[s, 0, 0]
+        b = 0.5 * (cov[s, 0, 1] + cov[s, 1, 0])
+        c = cov[s, 1, 1]
+        l11 = np.sqrt(a if a > 0.0 else 0.0)
+        l21 = b / l11 if l11 > 0 else 0.0
+        r = c - l21 * l21
+        l22 = np.sqrt(r if r > 0.0 else 0.0)
+        a2 = l11 * l11
+        b2 = l11 * l21
+        c2 = l21 * l21 + l22 * l22
+        h = 0.5 * (a2 - c2)
+        lam = 0.5 * (a2 + c2) + np.sqrt(h * h + b2 * b2)
+        sq = np.sqrt(lam)
+        reach = radius * sq * (1.0 + 1e-9)
+        if clr[s] > reach + tol4:
+            continue                                    # no sample can collide
+        num = clr[s] - tol4
+        den = sq * (1.0 + 1e-9)
+        if den != 0.0:
+            d = num / den
+        elif num > 0.0:
+            d = np.inf
+        elif num < 0.0:
+            d = -np.inf
+        else:
+            d = 0.0                                     # 0 / 0: NaN, taken as 0
+        lo, hi = 0, N                                   # searchsorted(norms, d, "left")
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if norms[mid] < d:
+                lo = mid + 1
+            else:
+                hi = mid
+        if decide and N - lo < delta * N:
+            prob[s] = (N - lo) / N                      # the radial bound decides
+            continue
+        m0 = mu[s, 0]
+        m1 = mu[s, 1]
+        cnt = 0
+        for i in range(lo, N):
+            x = m0 + l11 * z0[i]
+            y = m1 + (l21 * z0[i] + l22 * z1[i])
+            hit = not (x > xmin and x < xmax and y > ymin and y < ymax)
+            if not hit:
+                for j in range(nb):
+                    if (x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1]
+                            and y <= boxes[j, 3]):
+                        hit = True
+                        break
+            if not hit:
+                for g in range(ng):
+                    if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
+                            and y <= gen_bbox[g, 3]):
+                        inside = True
+                        for f in range(gen_start[g], gen_start[g + 1]):
+                            if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
+                                inside = False
+                                break
+                        if inside:
+                            hit = True
+                            break
+            tested += 1
+            if hit:
+                cnt += 1
+                if cnt >= lim:
+                    break
+        prob[s] = cnt / N
+    return prob, tested
+
+
+_mc_decide_jit = _njit(_mc_decide)
+_mc_decide_warm = False
+
+
+def mc_decide(env, mu, cov, clr, norms, z0, z1, radius, delta, decide):
+    """Compiled :func:`_mc_decide` (``(probabilities, points tested)``), or None when the
+    kernel cannot serve ``env`` (Numba unavailable, non-convex obstacles)."""
+    if _off() or _mc_decide_jit is None:
+        return None
+    geo = _mc_geometry(env)
+    if geo is None:
+        return None
+    return _mc_decide_jit(np.ascontiguousarray(mu, dtype=float),
+                          np.ascontiguousarray(cov, dtype=float),
+                          np.ascontiguousarray(clr, dtype=float), norms, z0, z1,
+                          float(radius), 4.0 * float(env.tolerance), float(delta),
+                          bool(decide), *geo)
+
+
+def warm_mc_decide() -> None:
+    """Load :func:`_mc_decide` once (the Monte Carlo evaluator calls this when it is made,
+    before any planner's clock runs)."""
+    global _mc_decide_warm
+    if _mc_decide_warm or _mc_decide_jit is None or not ENABLED:
+        return
+    _mc_decide_warm = True
+    z = np.zeros(1)
+    box = np.array([[0.0, 0.0, 1.0, 1.0]])
+    _mc_decide_jit(np.zeros((1, 2)), np.eye(2)[None], z + 1, z, z, z, 1.0, 0.0, 0.5, True,
+                   -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)), np.zeros(1, np.int64),
+                   np.zeros((0, 2)), np.zeros(0), 0.0)
+
+
 def _congruence(X, S, add, tmp, out, n):  # pragma: no cover - compiled
     """``out = X S X' + add`` for symmetric ``S`` and ``add`` (n x n): ``tmp = X S``, then
     the upper triangle of ``tmp X' + add``, mirrored."""

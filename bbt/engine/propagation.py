@@ -304,12 +304,10 @@ class _EdgeStore:
         self.noise_var[s0:s0 + total] = np.concatenate([e.noise_var for e in new])
         self.pos[s0:s0 + total] = np.concatenate([e.pos for e in new])
         self.clear[s0:s0 + total] = np.concatenate([e.clearance for e in new])
-        with_depth = [e for e in new if e.depth is not None]
-        if with_depth:
-            at = self.start[r0:r0 + k][self.has_depth[r0:r0 + k]]
-            idx = np.concatenate([a + np.arange(int(e.T) + 1)
-                                  for a, e in zip(at.tolist(), with_depth, strict=True)])
-            self.depth[idx] = np.concatenate([e.depth for e in with_depth])
+        if any(e.depth is not None for e in new):
+            self.depth[s0:s0 + total] = np.concatenate(
+                [e.depth if e.depth is not None else np.full(n, np.inf)
+                 for e, n in zip(new, lens, strict=True)])
         for j, e in enumerate(new):
             self.row_of[id(e)] = r0 + j
         self.edges += new
