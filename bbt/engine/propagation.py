@@ -249,6 +249,39 @@ class _EdgeStore:
         self.pos = np.zeros((1, nm))
         self.clear = np.full(1, np.inf)
         self.depth = np.full(1, np.inf)
+        # the time-varying per-step matrices (A, A + B K, G G', w K' R K) of the rows that
+        # were propagated along in a time-varying batch; row 0 is zero padding
+        self.tv_start = np.zeros(0, dtype=np.int64)     # 0: not stored yet
+        self.tv_steps = 1
+        self.tv = np.zeros((4, 1, n, n))
+
+    def tv_stack(self, prop, urow: np.ndarray, uniq: list, Tmax: int) -> tuple:
+        """``(A, Acl, GG, KRK)``, each ``(U, Tmax, n, n)``, of the rows ``urow`` (edges
+        ``uniq``) padded with zeros beyond each edge's end (:meth:`Propagator.tv_arrays`,
+        gathered from the store)."""
+        if self.tv_start.shape[0] < self.rows:
+            self.tv_start = self._grow(self.tv_start, self.rows, 0)
+        starts = self.tv_start[urow]
+        missing = np.flatnonzero(starts == 0).tolist()
+        if missing:
+            new = [uniq[j] for j in missing]
+            lens = [int(e.T) for e in new]
+            s0, total = self.tv_steps, sum(lens)
+            if s0 + total > self.tv.shape[1]:
+                grown = np.zeros((4, max(s0 + total, 2 * self.tv.shape[1]), self.n, self.n))
+                grown[:, :s0] = self.tv[:, :s0]
+                self.tv = grown
+            at = s0
+            for j, e, T in zip(missing, new, lens, strict=True):
+                for q, X in enumerate(prop.tv_arrays(e)):
+                    self.tv[q, at:at + T] = X
+                self.tv_start[urow[j]] = at
+                at += T
+            self.tv_steps = at
+            starts = self.tv_start[urow]
+        ks = np.arange(Tmax)
+        tidx = np.where(ks[None, :] < self.T[urow][:, None], starts[:, None] + ks[None, :], 0)
+        return tuple(self.tv[q][tidx] for q in range(4))
 
     def _gain_id(self, e: EdgeData) -> int:
         if not e.time_invariant:
@@ -423,16 +456,7 @@ def propagate_batch(
     if tv:
         # per-edge A, A + B K, G G' and the weighted K' R K (cached on the propagator),
         # stacked once per distinct edge
-        A = np.zeros((U, Tmax, n, n))
-        Acl = np.zeros((U, Tmax, n, n))
-        GG = np.zeros((U, Tmax, n, n))
-        KRK = np.zeros((U, Tmax, n, n))
-        for j, e in enumerate(uniq):
-            Ae, Acle, GGe, KRKe = prop.tv_arrays(e)
-            A[j, : e.T] = Ae
-            Acl[j, : e.T] = Acle
-            GG[j, : e.T] = GGe
-            KRK[j, : e.T] = KRKe
+        A, Acl, GG, KRK = store.tv_stack(prop, urow, uniq, Tmax)
     else:
         Kc = edges[int(order[0])].K
         A_c = prop.model.A
