@@ -196,6 +196,7 @@ class Graph:
         self.connect_calls = 0
         self.samples = 0
         self._gain_pool: dict = {}
+        self._gain_of: dict = {}
 
     # -- basic operations -----------------------------------------------------------------
     def add_vertex(self, x: np.ndarray) -> int:
@@ -243,12 +244,18 @@ class Graph:
             if not edge:
                 g.fails.append(f"connect:{edge.reason}")
                 continue
-            if not np.isfinite(edge.states).all():
+            # (a finite sum has finite terms: the full test only when the sum is not)
+            if not (math.isfinite(edge.states.sum()) or np.isfinite(edge.states).all()):
                 g.fails.append("connect:non_finite")
                 continue
             g.edges.append(edge)
             g.idx.append(i)
-            g.pos.append(np.ascontiguousarray(edge.states[:, marg]))
+        if g.edges:
+            # the collision coordinates of every edge: one gather, then row slices
+            lens = [e.states.shape[0] for e in g.edges]
+            X = np.concatenate([e.states for e in g.edges])[:, marg]
+            ends = np.cumsum(lens).tolist()
+            g.pos = [X[a - k:a] for a, k in zip(ends, lens, strict=True)]
         return g
 
     def _obstacle_free(self, groups) -> None:
@@ -306,16 +313,24 @@ class Graph:
         else:
             sensed = self._sense([e.states for e in edges], ends[:-1])
         ti_cap = Capability.TIME_INVARIANT_GAINS in self.steering.capabilities
+        pooled = self._gain_of
         j = 0
         for g, out in zip(groups, outs, strict=True):
             for i, edge in zip(g.idx, g.edges, strict=True):
-                gains = np.asarray(edge.gains)
                 ti = edge.A is None and edge.B is None and edge.dts is None and ti_cap
-                if ti:
-                    # one array object per distinct constant gain, so that the propagation
-                    # can recognise a batch with a single gain by identity
-                    K = gains[0]
-                    K = self._gain_pool.setdefault((K.shape, K.tobytes()), K)
+                hit = pooled.get(id(edge.gains)) if ti else None
+                if hit is not None and hit[0] is edge.gains:
+                    gains, K = hit[1], hit[2]
+                else:
+                    gains = np.asarray(edge.gains)
+                    if ti:
+                        # one array object per distinct constant gain, so that the
+                        # propagation can recognise a batch with a single gain by identity
+                        K = gains[0]
+                        K = self._gain_pool.setdefault((K.shape, K.tobytes()), K)
+                        # (a backend that returns the same gains object again, as the
+                        # closed form does per horizon, is looked up by identity next time)
+                        pooled[id(edge.gains)] = (edge.gains, gains, K)
                 if sensed is None:
                     sensing = dict(noise_var=var[j], depth=depth[j], out_var=out_var)
                 else:
