@@ -670,3 +670,25 @@ def test_edge_store_gathers_each_edges_own_arrays(model, steer):
         if e.depth is not None:
             np.testing.assert_array_equal(st.depth[s0:s0 + T + 1], e.depth)
     assert st.noise_var[0] == 0 and st.clear[0] == np.inf and st.depth[0] == np.inf
+
+
+def test_make_edge_data_is_the_dataclass():
+    """The graph's fast EdgeData constructor gives the object the dataclass would: every
+    field (defaults included), frozen, usable by dataclasses.replace; bad fields raise."""
+    import dataclasses
+
+    from bbt.engine.propagation import EdgeData, make_edge_data
+
+    kw = dict(T=2, pos=np.zeros((3, 2)), clearance=np.ones(3), noise_var=np.ones(3),
+              cost=1.5, K=np.zeros((2, 4)), depth=np.ones(3), out_var=1.0)
+    a, b = make_edge_data(**kw), EdgeData(**kw)
+    assert type(a) is EdgeData
+    for f in dataclasses.fields(EdgeData):
+        assert getattr(a, f.name) is getattr(b, f.name), f.name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.T = 3
+    assert dataclasses.replace(a, T=1).T == 1 and dataclasses.replace(a, T=1).cost == 1.5
+    with pytest.raises(TypeError):
+        make_edge_data(**kw, bogus=1)
+    with pytest.raises(TypeError):
+        make_edge_data(T=2)

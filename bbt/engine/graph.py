@@ -30,7 +30,7 @@ from bbt.base.protocols import Capability
 from bbt.engine import instrument as _instr
 from bbt.engine.footprint import collision_coords
 from bbt.engine.nearest import NearestNeighbors
-from bbt.engine.propagation import EdgeData
+from bbt.engine.propagation import EdgeData, make_edge_data
 
 __all__ = ["GraphEdge", "Graph", "GoalReach", "Sampler"]
 
@@ -307,7 +307,8 @@ class Graph:
         if self.sensor is None:
             sd = self.env.sensing_std(P)
             dp = self.env.sensing_depth(P)
-            var = [(sd[a:b] * sd[a:b]) for a, b in zip(starts, ends, strict=True)]
+            sv = sd * sd
+            var = [sv[a:b] for a, b in zip(starts, ends, strict=True)]
             depth = [dp[a:b] for a, b in zip(starts, ends, strict=True)]
             out_var = float(self.env.default_noise_std) ** 2
         else:
@@ -335,7 +336,7 @@ class Graph:
                     sensing = dict(noise_var=var[j], depth=depth[j], out_var=out_var)
                 else:
                     sensing = sensed[j]
-                data = EdgeData(
+                data = make_edge_data(
                     T=edge.steps, pos=pos[j], clearance=clear[j],
                     cost=float(edge.cost), K=K if ti else gains,
                     A=edge.A, B=edge.B, G=edge.G, dts=edge.dts, time_invariant=ti,

@@ -98,6 +98,29 @@ class EdgeData:
     avail_dg: np.ndarray | None = None
 
 
+def _edge_data_defaults() -> dict:
+    import dataclasses
+
+    return {f.name: f.default for f in dataclasses.fields(EdgeData)
+            if f.default is not dataclasses.MISSING}
+
+
+_EDGE_DEFAULTS = _edge_data_defaults()
+_EDGE_FIELDS = frozenset(f for f in EdgeData.__dataclass_fields__)
+
+
+def make_edge_data(**fields) -> EdgeData:
+    """``EdgeData(**fields)`` without the frozen dataclass's per-field ``__setattr__``
+    (the graph makes one per edge): the same object, the unset fields at their defaults."""
+    missing = _EDGE_FIELDS.difference(fields).difference(_EDGE_DEFAULTS)
+    if missing or not _EDGE_FIELDS.issuperset(fields):
+        return EdgeData(**fields)           # let the dataclass report the error
+    obj = object.__new__(EdgeData)
+    obj.__dict__.update(_EDGE_DEFAULTS)
+    obj.__dict__.update(fields)
+    return obj
+
+
 @dataclass
 class BatchResult:
     """Result of :func:`propagate_batch` for N pairs (in the input order)."""
