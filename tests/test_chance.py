@@ -474,3 +474,38 @@ def test_fused_monte_carlo_kernel_equals_its_numpy_twin(decide, monkeypatch):
     np.testing.assert_array_equal(p_fused, p_numpy)
     assert (p_fused == 0).any() and (p_fused >= 0.05).any()
     assert ((p_fused > 0) & (p_fused < 0.05)).any()
+
+
+@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
+                    reason="numba not available")
+def test_pair_decisions_equal_the_gathered_step_probabilities():
+    """MonteCarloChance.pair_decisions (the batch's padded steps read in place) gives the
+    per-pair max, first argmax and violation of the step probabilities that
+    ``probabilities(decide=True)`` gives on the gathered steps 1..T, skips the skipped
+    pairs, and declines (None) when a mean or covariance is not finite."""
+    env = Environment([[0.0, 10.0], [0.0, 10.0]], [box(2, 2, 4, 6)], default_noise_std=1.0)
+    rng = np.random.default_rng(5)
+    N, Tmax = 40, 12
+    T = rng.integers(0, Tmax + 1, N)
+    T[0] = Tmax
+    pos = rng.uniform(0.5, 9.5, (N, Tmax + 1, 2))
+    F = rng.normal(0, 1, (N, Tmax + 1, 2, 2)) * rng.choice([1e-3, 0.1, 0.5], (N, 1, 1, 1))
+    cov = F @ np.swapaxes(F, -1, -2)
+    clr = env.clearance(pos.reshape(-1, 2)).reshape(N, Tmax + 1)
+    skip = rng.random(N) < 0.2
+    mc = MonteCarloChance(env, 0.05, samples=700, seed=2)
+    best, worst, viol = mc.pair_decisions(T, skip, pos, cov, clr)
+    ref = MonteCarloChance(env, 0.05, samples=700, seed=2)
+    ks = np.arange(Tmax + 1)[None, :]
+    mask = (ks >= 1) & (ks <= T[:, None]) & ~skip[:, None]
+    probs = np.zeros((N, Tmax + 1))
+    probs[mask] = ref.probabilities(pos[mask], cov[mask], clr[mask], decide=True)
+    np.testing.assert_array_equal(best, probs.max(axis=1))
+    np.testing.assert_array_equal(worst, probs.argmax(axis=1))
+    np.testing.assert_array_equal(viol, (probs >= 0.05).any(axis=1))
+    assert mc.points_tested == ref.points_tested > 0
+    assert viol.any() and not viol.all() and (best[skip] == 0).all()
+    bad = cov.copy()
+    i = int(np.flatnonzero(~skip & (T > 0))[0])
+    bad[i, T[i], 0, 0] = np.nan
+    assert mc.pair_decisions(T, skip, pos, bad, clr) is None

@@ -187,6 +187,93 @@ def _mc_geometry(env):
     return geo
 
 
+def _mc_step(m0, m1, c00, c01, c10, c11, clr, norms, z0, z1, radius, tol4, delta, decide,
+             lim, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a,
+             gen_b, tol):  # pragma: no cover - compiled
+    """One step of :func:`_mc_decide`: ``(probability, points tested)`` for the mean
+    ``(m0, m1)``, the covariance ``[[c00, c01], [c10, c11]]`` and the clearance ``clr``."""
+    N = z0.shape[0]
+    nb = boxes.shape[0]
+    ng = gen_bbox.shape[0]
+    a = c00
+    b = 0.5 * (c01 + c10)
+    c = c11
+    l11 = np.sqrt(a if a > 0.0 else 0.0)
+    l21 = b / l11 if l11 > 0 else 0.0
+    r = c - l21 * l21
+    l22 = np.sqrt(r if r > 0.0 else 0.0)
+    a2 = l11 * l11
+    b2 = l11 * l21
+    c2 = l21 * l21 + l22 * l22
+    h = 0.5 * (a2 - c2)
+    lam = 0.5 * (a2 + c2) + np.sqrt(h * h + b2 * b2)
+    sq = np.sqrt(lam)
+    reach = radius * sq * (1.0 + 1e-9)
+    if clr > reach + tol4:
+        return 0.0, 0                                   # no sample can collide
+    num = clr - tol4
+    den = sq * (1.0 + 1e-9)
+    if den != 0.0:
+        d = num / den
+    elif num > 0.0:
+        d = np.inf
+    elif num < 0.0:
+        d = -np.inf
+    else:
+        d = 0.0                                         # 0 / 0: NaN, taken as 0
+    lo, hi = 0, N                                       # searchsorted(norms, d, "left")
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if norms[mid] < d:
+            lo = mid + 1
+        else:
+            hi = mid
+    if decide and N - lo < delta * N:
+        return (N - lo) / N, 0                          # the radial bound decides
+    cnt = 0
+    tested = 0
+    for i in range(lo, N):
+        x = m0 + l11 * z0[i]
+        y = m1 + (l21 * z0[i] + l22 * z1[i])
+        hit = not (x > xmin and x < xmax and y > ymin and y < ymax)
+        if not hit:
+            for j in range(nb):
+                if (x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1]
+                        and y <= boxes[j, 3]):
+                    hit = True
+                    break
+        if not hit:
+            for g in range(ng):
+                if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
+                        and y <= gen_bbox[g, 3]):
+                    inside = True
+                    for f in range(gen_start[g], gen_start[g + 1]):
+                        if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
+                            inside = False
+                            break
+                    if inside:
+                        hit = True
+                        break
+        tested += 1
+        if hit:
+            cnt += 1
+            if cnt >= lim:
+                break
+    return cnt / N, tested
+
+
+_mc_step_jit = _njit(_mc_step)
+
+
+def _mc_limit(N, delta, decide):  # pragma: no cover - compiled
+    if decide:
+        return max(int(np.ceil(delta * N)), 1)
+    return N + 1
+
+
+_mc_limit_jit = _njit(_mc_limit)
+
+
 def _mc_decide(mu, cov, clr, norms, z0, z1, radius, tol4, delta, decide, xmin, xmax, ymin,
                ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
     """:meth:`bbt.plugins.chance.MonteCarloChance.probabilities` for 2-D point robots with
@@ -194,87 +281,61 @@ def _mc_decide(mu, cov, clr, norms, z0, z1, radius, tol4, delta, decide, xmin, x
     chance.chol2`), the exact skip by the clearance, the start of the norm-sorted tail that
     can collide, the radial bound (with ``decide``) and the count of the tail's hits (up to
     ``ceil(delta N)`` with ``decide``), with the same floating-point operations in the same
-    order as the NumPy twin.  Returns the probability per step and the points tested."""
+    order as the NumPy twin (:func:`_mc_step`).  Returns the probability per step and the
+    points tested."""
     S = mu.shape[0]
-    N = z0.shape[0]
-    nb = boxes.shape[0]
-    ng = gen_bbox.shape[0]
     prob = np.zeros(S)
     tested = 0
-    lim = N + 1
-    if decide:
-        lim = max(int(np.ceil(delta * N)), 1)
+    lim = _mc_limit_jit(z0.shape[0], delta, decide)
     for s in range(S):
-        a = cov[s, 0, 0]
-        b = 0.5 * (cov[s, 0, 1] + cov[s, 1, 0])
-        c = cov[s, 1, 1]
-        l11 = np.sqrt(a if a > 0.0 else 0.0)
-        l21 = b / l11 if l11 > 0 else 0.0
-        r = c - l21 * l21
-        l22 = np.sqrt(r if r > 0.0 else 0.0)
-        a2 = l11 * l11
-        b2 = l11 * l21
-        c2 = l21 * l21 + l22 * l22
-        h = 0.5 * (a2 - c2)
-        lam = 0.5 * (a2 + c2) + np.sqrt(h * h + b2 * b2)
-        sq = np.sqrt(lam)
-        reach = radius * sq * (1.0 + 1e-9)
-        if clr[s] > reach + tol4:
-            continue                                    # no sample can collide
-        num = clr[s] - tol4
-        den = sq * (1.0 + 1e-9)
-        if den != 0.0:
-            d = num / den
-        elif num > 0.0:
-            d = np.inf
-        elif num < 0.0:
-            d = -np.inf
-        else:
-            d = 0.0                                     # 0 / 0: NaN, taken as 0
-        lo, hi = 0, N                                   # searchsorted(norms, d, "left")
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if norms[mid] < d:
-                lo = mid + 1
-            else:
-                hi = mid
-        if decide and N - lo < delta * N:
-            prob[s] = (N - lo) / N                      # the radial bound decides
-            continue
-        m0 = mu[s, 0]
-        m1 = mu[s, 1]
-        cnt = 0
-        for i in range(lo, N):
-            x = m0 + l11 * z0[i]
-            y = m1 + (l21 * z0[i] + l22 * z1[i])
-            hit = not (x > xmin and x < xmax and y > ymin and y < ymax)
-            if not hit:
-                for j in range(nb):
-                    if (x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1]
-                            and y <= boxes[j, 3]):
-                        hit = True
-                        break
-            if not hit:
-                for g in range(ng):
-                    if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
-                            and y <= gen_bbox[g, 3]):
-                        inside = True
-                        for f in range(gen_start[g], gen_start[g + 1]):
-                            if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
-                                inside = False
-                                break
-                        if inside:
-                            hit = True
-                            break
-            tested += 1
-            if hit:
-                cnt += 1
-                if cnt >= lim:
-                    break
-        prob[s] = cnt / N
+        p, t = _mc_step_jit(mu[s, 0], mu[s, 1], cov[s, 0, 0], cov[s, 0, 1], cov[s, 1, 0],
+                            cov[s, 1, 1], clr[s], norms, z0, z1, radius, tol4, delta, decide,
+                            lim, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a,
+                            gen_b, tol)
+        prob[s] = p
+        tested += t
     return prob, tested
 
 
+def _mc_pairs(T, skip, pos, cov, clr, norms, z0, z1, radius, tol4, delta, xmin, xmax, ymin,
+              ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
+    """The chance constraint of a propagated batch read in place: for pair ``i`` (unless
+    ``skip[i]``) the steps ``k = 1..T[i]`` of ``pos[i, k]``, ``cov[i, k]``, ``clr[i, k]``
+    as :func:`_mc_decide` with ``decide`` evaluates them; per pair the largest probability,
+    its first step (0 when all are 0) and whether a step reaches ``delta``, as
+    ``probs.max(1)``, ``probs.argmax(1)`` and ``(probs >= delta).any(1)`` of the step
+    probabilities (0 outside ``1..T[i]``).  Also the points tested and whether every
+    evaluated mean and covariance was finite (else the results are not to be used)."""
+    N = T.shape[0]
+    best = np.zeros(N)
+    worst = np.zeros(N, dtype=np.int64)
+    viol = np.zeros(N, dtype=np.bool_)
+    tested = 0
+    finite = True
+    lim = _mc_limit_jit(z0.shape[0], delta, True)
+    for i in range(N):
+        if skip[i]:
+            continue
+        for k in range(1, T[i] + 1):
+            m0, m1 = pos[i, k, 0], pos[i, k, 1]
+            c00, c01, c10, c11 = cov[i, k, 0, 0], cov[i, k, 0, 1], cov[i, k, 1, 0], cov[i, k, 1, 1]
+            if not (np.isfinite(m0) and np.isfinite(m1) and np.isfinite(c00)
+                    and np.isfinite(c01) and np.isfinite(c10) and np.isfinite(c11)):
+                finite = False
+                continue
+            p, t = _mc_step_jit(m0, m1, c00, c01, c10, c11, clr[i, k], norms, z0, z1,
+                                radius, tol4, delta, True, lim, xmin, xmax, ymin, ymax,
+                                boxes, gen_bbox, gen_start, gen_a, gen_b, tol)
+            tested += t
+            if p > best[i]:
+                best[i] = p
+                worst[i] = k
+            if p >= delta:
+                viol[i] = True
+    return best, worst, viol, tested, finite
+
+
+_mc_pairs_jit = _njit(_mc_pairs)
 _mc_decide_jit = _njit(_mc_decide)
 _mc_decide_warm = False
 
@@ -294,6 +355,21 @@ def mc_decide(env, mu, cov, clr, norms, z0, z1, radius, delta, decide):
                           bool(decide), *geo)
 
 
+def mc_pairs(env, T, skip, pos, cov, clr, norms, z0, z1, radius, delta):
+    """Compiled :func:`_mc_pairs` (``(max_prob, worst_step, violated, points tested,
+    finite)``), or None when the kernel cannot serve ``env``."""
+    if _off() or _mc_pairs_jit is None:
+        return None
+    geo = _mc_geometry(env)
+    if geo is None:
+        return None
+    return _mc_pairs_jit(np.asarray(T, dtype=np.int64), np.asarray(skip, dtype=np.bool_),
+                         np.ascontiguousarray(pos, dtype=float),
+                         np.ascontiguousarray(cov, dtype=float),
+                         np.ascontiguousarray(clr, dtype=float), norms, z0, z1,
+                         float(radius), 4.0 * float(env.tolerance), float(delta), *geo)
+
+
 def warm_mc_decide() -> None:
     """Load :func:`_mc_decide` once (the Monte Carlo evaluator calls this when it is made,
     before any planner's clock runs)."""
@@ -303,9 +379,13 @@ def warm_mc_decide() -> None:
     _mc_decide_warm = True
     z = np.zeros(1)
     box = np.array([[0.0, 0.0, 1.0, 1.0]])
+    geo = (-1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)), np.zeros(1, np.int64),
+           np.zeros((0, 2)), np.zeros(0), 0.0)
     _mc_decide_jit(np.zeros((1, 2)), np.eye(2)[None], z + 1, z, z, z, 1.0, 0.0, 0.5, True,
-                   -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)), np.zeros(1, np.int64),
-                   np.zeros((0, 2)), np.zeros(0), 0.0)
+                   *geo)
+    _mc_pairs_jit(np.ones(1, np.int64), np.zeros(1, np.bool_), np.zeros((1, 2, 2)),
+                  np.broadcast_to(np.eye(2), (1, 2, 2, 2)).copy(), np.ones((1, 2)), z, z, z,
+                  1.0, 0.0, 0.5, *geo)
 
 
 def _congruence(X, S, add, tmp, out, n):  # pragma: no cover - compiled

@@ -192,6 +192,14 @@ class Propagator:
         self.store = _EdgeStore(len(self.marg), self.n)
 
     @_instr.timed("chance")
+    def chance_pairs(self, T, skip, pos, covs, clearance):
+        """Per pair ``(max_prob, worst_step, violated)`` over the steps ``1..T[i]`` of the
+        padded arrays, from the evaluator's fused check where it has one (see
+        :meth:`bbt.plugins.chance.MonteCarloChance.pair_decisions`), else None."""
+        fused = getattr(self.chance, "pair_decisions", None)
+        return None if fused is None else fused(T, skip, pos, covs, clearance)
+
+    @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
         """Collision probabilities for the accept/reject decision (may be upper bounds where
         the evaluator can prove the estimate is below delta; see MonteCarloChance)."""
@@ -591,16 +599,21 @@ def propagate_batch(
     finite &= np.isfinite(pos).all(axis=(1, 2))
     bad |= ~finite
 
-    # Chance constraint at steps 1..T of every pair, in one call.
-    mask = within
-    mask[:, 0] = False
-    mask &= ~bad[:, None]
-    probs = np.zeros((N, Tmax + 1))
-    if mask.any():
-        probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
-    max_prob = probs.max(axis=1)
-    worst_step = probs.argmax(axis=1)
-    viol = (probs >= prop.chance.delta).any(axis=1)
+    # Chance constraint at steps 1..T of every pair: read in place where the evaluator
+    # can, else gathered for one call.
+    fused = prop.chance_pairs(Ts_sorted, bad, pos, pcov, clear) if d == 2 else None
+    if fused is not None:
+        max_prob, worst_step, viol = fused
+    else:
+        mask = within
+        mask[:, 0] = False
+        mask &= ~bad[:, None]
+        probs = np.zeros((N, Tmax + 1))
+        if mask.any():
+            probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
+        max_prob = probs.max(axis=1)
+        worst_step = probs.argmax(axis=1)
+        viol = (probs >= prop.chance.delta).any(axis=1)
     reason = np.where(bad, NON_FINITE, np.where(viol, CHANCE, OK))
 
     inv = np.empty(N, dtype=int)

@@ -323,6 +323,24 @@ class MonteCarloChance:
         prob[todo] = np.minimum(np.bincount(step[hits], minlength=todo.size), limit) / N
         return prob
 
+    def pair_decisions(self, T, skip, pos, covs, clearance):
+        """The planner's chance check of a propagated batch without gathering its steps:
+        for pair ``i`` (unless ``skip[i]``) the steps ``1..T[i]`` of ``pos[i]``,
+        ``covs[i]``, ``clearance[i]`` ((N, Tmax + 1, ...) arrays) evaluated as
+        :meth:`probabilities` with ``decide=True`` evaluates them, reduced per pair to
+        ``(max_prob, worst_step, violated)``.  None where the fused kernel does not apply
+        (a footprint, 3-D, non-convex obstacles, no Numba, non-finite input): the caller
+        then gathers the steps for :meth:`probabilities`."""
+        if self.footprint is not None or self.dim != 2:
+            return None
+        res = _kernels.mc_pairs(self.environment, T, skip, pos, covs, clearance, self._norms,
+                                self._z0, self._z1, self.radius, self.delta)
+        if res is None or not res[4]:
+            return None
+        best, worst, viol, tested, _ = res
+        self.points_tested += int(tested)
+        return best, worst, viol
+
     def _footprint_probabilities(self, mu, sig, clr, decide, prob) -> np.ndarray:
         """The estimate for a robot with a footprint: draw ``mu + L z`` over (x, y, heading)
         with ``L L' = Sigma`` (symmetric square-root factor from the eigendecomposition, so
