@@ -436,74 +436,45 @@ def test_compiled_kernel_equals_numpy_path(monkeypatch, decide):
 
 @pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
                     reason="numba not available")
-@pytest.mark.parametrize("decide", [False, True])
-def test_fused_monte_carlo_kernel_equals_its_numpy_twin(decide, monkeypatch):
-    """The fused compiled pass (Cholesky factor, skip, tail start, radial bound, capped
-    count) gives bitwise the probabilities and the points-tested count of the unfused path
-    (compiled tail counts) and the probabilities of the NumPy path, on steps that are
-    skipped, decided by the radial bound, inside obstacles, singular or degenerate, on a
-    map with boxes, a convex polygon and the bounds."""
+def test_pair_decisions_equal_the_gathered_step_probabilities():
+    """MonteCarloChance.pair_decisions (the batch's padded steps read in place, one fused
+    compiled pass per step: Cholesky factor, skip, tail start, radial bound, capped count)
+    gives the per-pair max, first argmax and violation of the step probabilities that
+    ``probabilities(decide=True)`` gives on the gathered steps 1..T -- compiled tail counts
+    and NumPy path alike -- on steps that are skipped, decided by the radial bound, inside
+    obstacles, singular or degenerate, with boxes, a convex polygon and the bounds; it
+    skips the skipped pairs and declines (None) when a mean or covariance is not finite."""
     from bbt.engine import kernels as _kernels
 
     env = Environment([[0.0, 10.0], [0.0, 10.0]],
                       [box(2, 2, 4, 6), polygon([(6, 1), (9, 2), (7, 4)])],
                       default_noise_std=1.0)
-    rng = np.random.default_rng(11)
-    S = 600
-    mu = rng.uniform(-0.5, 10.5, (S, 2))
-    F = rng.normal(0, 1, (S, 2, 2)) * rng.choice([1e-3, 0.05, 0.3, 1.0], (S, 1, 1))
-    cov = F @ np.swapaxes(F, 1, 2)
-    cov[::7, 1] = cov[::7, 0] = 0.0                     # singular / zero covariances
-    cov[::11, 1, 1] = 0.0
-    cov[::11, 0, 1] = cov[::11, 1, 0] = 0.0
-    clr = env.clearance(mu)
-    mc = lambda: MonteCarloChance(env, 0.05, samples=800, seed=3)  # noqa: E731
-    fused = mc()
-    calls = []
-    kern = _kernels.mc_decide
-    monkeypatch.setattr(_kernels, "mc_decide", lambda *a: calls.append(1) or kern(*a))
-    p_fused = fused.probabilities(mu, cov, clr, decide=decide)
-    assert calls
-    monkeypatch.setattr(_kernels, "mc_decide", lambda *a: None)
-    unfused = mc()
-    p_unfused = unfused.probabilities(mu, cov, clr, decide=decide)
-    np.testing.assert_array_equal(p_fused, p_unfused)
-    assert fused.points_tested == unfused.points_tested > 0
-    with _kernels.use("numpy"):
-        p_numpy = mc().probabilities(mu, cov, clr, decide=decide)
-    np.testing.assert_array_equal(p_fused, p_numpy)
-    assert (p_fused == 0).any() and (p_fused >= 0.05).any()
-    assert ((p_fused > 0) & (p_fused < 0.05)).any()
-
-
-@pytest.mark.skipif(not __import__("bbt.engine.kernels", fromlist=["ENABLED"]).ENABLED,
-                    reason="numba not available")
-def test_pair_decisions_equal_the_gathered_step_probabilities():
-    """MonteCarloChance.pair_decisions (the batch's padded steps read in place) gives the
-    per-pair max, first argmax and violation of the step probabilities that
-    ``probabilities(decide=True)`` gives on the gathered steps 1..T, skips the skipped
-    pairs, and declines (None) when a mean or covariance is not finite."""
-    env = Environment([[0.0, 10.0], [0.0, 10.0]], [box(2, 2, 4, 6)], default_noise_std=1.0)
     rng = np.random.default_rng(5)
-    N, Tmax = 40, 12
+    N, Tmax = 60, 12
     T = rng.integers(0, Tmax + 1, N)
     T[0] = Tmax
-    pos = rng.uniform(0.5, 9.5, (N, Tmax + 1, 2))
+    pos = rng.uniform(-0.5, 10.5, (N, Tmax + 1, 2))
     F = rng.normal(0, 1, (N, Tmax + 1, 2, 2)) * rng.choice([1e-3, 0.1, 0.5], (N, 1, 1, 1))
     cov = F @ np.swapaxes(F, -1, -2)
+    cov[::5, ::3] = 0.0                                  # zero and singular covariances
+    cov[1::7, :, 1, 1] = cov[1::7, :, 0, 1] = cov[1::7, :, 1, 0] = 0.0
     clr = env.clearance(pos.reshape(-1, 2)).reshape(N, Tmax + 1)
     skip = rng.random(N) < 0.2
     mc = MonteCarloChance(env, 0.05, samples=700, seed=2)
     best, worst, viol = mc.pair_decisions(T, skip, pos, cov, clr)
-    ref = MonteCarloChance(env, 0.05, samples=700, seed=2)
     ks = np.arange(Tmax + 1)[None, :]
     mask = (ks >= 1) & (ks <= T[:, None]) & ~skip[:, None]
-    probs = np.zeros((N, Tmax + 1))
-    probs[mask] = ref.probabilities(pos[mask], cov[mask], clr[mask], decide=True)
-    np.testing.assert_array_equal(best, probs.max(axis=1))
-    np.testing.assert_array_equal(worst, probs.argmax(axis=1))
-    np.testing.assert_array_equal(viol, (probs >= 0.05).any(axis=1))
-    assert mc.points_tested == ref.points_tested > 0
+    for backend in ("numba", "numpy"):
+        ref = MonteCarloChance(env, 0.05, samples=700, seed=2)
+        probs = np.zeros((N, Tmax + 1))
+        with _kernels.use(backend):
+            probs[mask] = ref.probabilities(pos[mask], cov[mask], clr[mask], decide=True)
+        np.testing.assert_array_equal(best, probs.max(axis=1))
+        np.testing.assert_array_equal(worst, probs.argmax(axis=1))
+        np.testing.assert_array_equal(viol, (probs >= 0.05).any(axis=1))
+        if backend == "numba":
+            assert mc.points_tested == ref.points_tested > 0
+    assert ((probs > 0) & (probs < 0.05)).any() and (probs >= 0.05).any()
     assert viol.any() and not viol.all() and (best[skip] == 0).all()
     bad = cov.copy()
     i = int(np.flatnonzero(~skip & (T > 0))[0])

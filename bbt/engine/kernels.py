@@ -190,8 +190,13 @@ def _mc_geometry(env):
 def _mc_step(m0, m1, c00, c01, c10, c11, clr, norms, z0, z1, radius, tol4, delta, decide,
              lim, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a,
              gen_b, tol):  # pragma: no cover - compiled
-    """One step of :func:`_mc_decide`: ``(probability, points tested)`` for the mean
-    ``(m0, m1)``, the covariance ``[[c00, c01], [c10, c11]]`` and the clearance ``clr``."""
+    """:meth:`bbt.plugins.chance.MonteCarloChance.probabilities` of one step of a 2-D point
+    robot with its clearance, fused: the closed-form Cholesky factor (:func:`~bbt.plugins.
+    chance.chol2`), the exact skip by the clearance, the start of the norm-sorted tail that
+    can collide, the radial bound (with ``decide``) and the count of the tail's hits (up to
+    ``lim``), with the same floating-point operations in the same order as the NumPy twin.
+    Returns ``(probability, points tested)`` for the mean ``(m0, m1)``, the covariance
+    ``[[c00, c01], [c10, c11]]`` and the clearance ``clr``."""
     N = z0.shape[0]
     nb = boxes.shape[0]
     ng = gen_bbox.shape[0]
@@ -262,7 +267,10 @@ def _mc_step(m0, m1, c00, c01, c10, c11, clr, norms, z0, z1, radius, tol4, delta
     return cnt / N, tested
 
 
-_mc_step_jit = _njit(_mc_step)
+# inlined into its callers: most steps end at the skip test, where a call would cost more
+# than the step
+_mc_step_jit = (None if numba is None
+                else numba.njit(cache=True, nogil=True, inline="always")(_mc_step))
 
 
 def _mc_limit(N, delta, decide):  # pragma: no cover - compiled
@@ -274,34 +282,11 @@ def _mc_limit(N, delta, decide):  # pragma: no cover - compiled
 _mc_limit_jit = _njit(_mc_limit)
 
 
-def _mc_decide(mu, cov, clr, norms, z0, z1, radius, tol4, delta, decide, xmin, xmax, ymin,
-               ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
-    """:meth:`bbt.plugins.chance.MonteCarloChance.probabilities` for 2-D point robots with
-    clearances, fused per step: the closed-form Cholesky factor (:func:`~bbt.plugins.
-    chance.chol2`), the exact skip by the clearance, the start of the norm-sorted tail that
-    can collide, the radial bound (with ``decide``) and the count of the tail's hits (up to
-    ``ceil(delta N)`` with ``decide``), with the same floating-point operations in the same
-    order as the NumPy twin (:func:`_mc_step`).  Returns the probability per step and the
-    points tested."""
-    S = mu.shape[0]
-    prob = np.zeros(S)
-    tested = 0
-    lim = _mc_limit_jit(z0.shape[0], delta, decide)
-    for s in range(S):
-        p, t = _mc_step_jit(mu[s, 0], mu[s, 1], cov[s, 0, 0], cov[s, 0, 1], cov[s, 1, 0],
-                            cov[s, 1, 1], clr[s], norms, z0, z1, radius, tol4, delta, decide,
-                            lim, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a,
-                            gen_b, tol)
-        prob[s] = p
-        tested += t
-    return prob, tested
-
-
 def _mc_pairs(T, skip, pos, cov, clr, norms, z0, z1, radius, tol4, delta, xmin, xmax, ymin,
               ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
     """The chance constraint of a propagated batch read in place: for pair ``i`` (unless
     ``skip[i]``) the steps ``k = 1..T[i]`` of ``pos[i, k]``, ``cov[i, k]``, ``clr[i, k]``
-    as :func:`_mc_decide` with ``decide`` evaluates them; per pair the largest probability,
+    as :func:`_mc_step` with ``decide`` evaluates them; per pair the largest probability,
     its first step (0 when all are 0) and whether a step reaches ``delta``, as
     ``probs.max(1)``, ``probs.argmax(1)`` and ``(probs >= delta).any(1)`` of the step
     probabilities (0 outside ``1..T[i]``).  Also the points tested and whether every
@@ -336,23 +321,7 @@ def _mc_pairs(T, skip, pos, cov, clr, norms, z0, z1, radius, tol4, delta, xmin, 
 
 
 _mc_pairs_jit = _njit(_mc_pairs)
-_mc_decide_jit = _njit(_mc_decide)
-_mc_decide_warm = False
-
-
-def mc_decide(env, mu, cov, clr, norms, z0, z1, radius, delta, decide):
-    """Compiled :func:`_mc_decide` (``(probabilities, points tested)``), or None when the
-    kernel cannot serve ``env`` (Numba unavailable, non-convex obstacles)."""
-    if _off() or _mc_decide_jit is None:
-        return None
-    geo = _mc_geometry(env)
-    if geo is None:
-        return None
-    return _mc_decide_jit(np.ascontiguousarray(mu, dtype=float),
-                          np.ascontiguousarray(cov, dtype=float),
-                          np.ascontiguousarray(clr, dtype=float), norms, z0, z1,
-                          float(radius), 4.0 * float(env.tolerance), float(delta),
-                          bool(decide), *geo)
+_mc_pairs_warm = False
 
 
 def mc_pairs(env, T, skip, pos, cov, clr, norms, z0, z1, radius, delta):
@@ -370,22 +339,19 @@ def mc_pairs(env, T, skip, pos, cov, clr, norms, z0, z1, radius, delta):
                          float(radius), 4.0 * float(env.tolerance), float(delta), *geo)
 
 
-def warm_mc_decide() -> None:
-    """Load :func:`_mc_decide` once (the Monte Carlo evaluator calls this when it is made,
+def warm_mc_pairs() -> None:
+    """Load :func:`_mc_pairs` once (the Monte Carlo evaluator calls this when it is made,
     before any planner's clock runs)."""
-    global _mc_decide_warm
-    if _mc_decide_warm or _mc_decide_jit is None or not ENABLED:
+    global _mc_pairs_warm
+    if _mc_pairs_warm or _mc_pairs_jit is None or not ENABLED:
         return
-    _mc_decide_warm = True
+    _mc_pairs_warm = True
     z = np.zeros(1)
     box = np.array([[0.0, 0.0, 1.0, 1.0]])
-    geo = (-1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)), np.zeros(1, np.int64),
-           np.zeros((0, 2)), np.zeros(0), 0.0)
-    _mc_decide_jit(np.zeros((1, 2)), np.eye(2)[None], z + 1, z, z, z, 1.0, 0.0, 0.5, True,
-                   *geo)
     _mc_pairs_jit(np.ones(1, np.int64), np.zeros(1, np.bool_), np.zeros((1, 2, 2)),
                   np.broadcast_to(np.eye(2), (1, 2, 2, 2)).copy(), np.ones((1, 2)), z, z, z,
-                  1.0, 0.0, 0.5, *geo)
+                  1.0, 0.0, 0.5, -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)),
+                  np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0), 0.0)
 
 
 def _congruence(X, S, add, tmp, out, n):  # pragma: no cover - compiled

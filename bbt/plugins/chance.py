@@ -192,7 +192,7 @@ class MonteCarloChance:
         self._z1 = np.ascontiguousarray(z[order, 1])
         self._zs = np.ascontiguousarray(z[order])
         if self.dim == 2 and self.footprint is None:
-            _kernels.warm_mc_decide()
+            _kernels.warm_mc_pairs()
 
     def __repr__(self) -> str:
         return f"MonteCarloChance(delta={self.delta}, samples={self.samples}, seed={self.seed})"
@@ -268,14 +268,6 @@ class MonteCarloChance:
             return prob
         if self.footprint is not None:
             return self._footprint_probabilities(mu, sig, clr, decide, prob)
-        if clr is not None:
-            # the steps below fused in one compiled pass (same operations, same result)
-            res = _kernels.mc_decide(self.environment, mu, sig, clr, self._norms, self._z0,
-                                     self._z1, self.radius, self.delta, decide)
-            if res is not None:
-                prob, tested = res
-                self.points_tested += int(tested)
-                return prob
         l11, l21, l22 = chol2(sig)
         N = self.samples
         if clr is None:
