@@ -98,6 +98,29 @@ class EdgeData:
     avail_dg: np.ndarray | None = None
 
 
+def _edge_data_defaults() -> dict:
+    import dataclasses
+
+    return {f.name: f.default for f in dataclasses.fields(EdgeData)
+            if f.default is not dataclasses.MISSING}
+
+
+_EDGE_DEFAULTS = _edge_data_defaults()
+_EDGE_FIELDS = frozenset(f for f in EdgeData.__dataclass_fields__)
+
+
+def make_edge_data(**fields) -> EdgeData:
+    """``EdgeData(**fields)`` without the frozen dataclass's per-field ``__setattr__``
+    (the graph makes one per edge): the same object, the unset fields at their defaults."""
+    missing = _EDGE_FIELDS.difference(fields).difference(_EDGE_DEFAULTS)
+    if missing or not _EDGE_FIELDS.issuperset(fields):
+        return EdgeData(**fields)           # let the dataclass report the error
+    obj = object.__new__(EdgeData)
+    obj.__dict__.update(_EDGE_DEFAULTS)
+    obj.__dict__.update(fields)
+    return obj
+
+
 @dataclass
 class BatchResult:
     """Result of :func:`propagate_batch` for N pairs (in the input order)."""
@@ -162,7 +185,19 @@ class Propagator:
             else:
                 self.ekf = True
         self.ny = int(self.sensor.ny) if self.ekf else self.C.shape[0]
+        self.c_is_identity = ((not self.ekf) and self.C.shape == (self.n, self.n)
+                              and bool(np.array_equal(self.C, np.eye(self.n))))
         self._tv_cache: dict[int, tuple] = {}
+        self._gain_cache: dict[int, tuple] = {}
+        self.store = _EdgeStore(len(self.marg), self.n)
+
+    @_instr.timed("chance")
+    def chance_pairs(self, T, skip, pos, covs, clearance):
+        """Per pair ``(max_prob, worst_step, violated)`` over the steps ``1..T[i]`` of the
+        padded arrays, from the evaluator's fused check where it has one (see
+        :meth:`bbt.plugins.chance.MonteCarloChance.pair_decisions`), else None."""
+        fused = getattr(self.chance, "pair_decisions", None)
+        return None if fused is None else fused(T, skip, pos, covs, clearance)
 
     @_instr.timed("chance")
     def chance_probabilities(self, means, covs, clearance):
@@ -204,8 +239,143 @@ class Propagator:
         self._tv_cache[key] = (edge, arrays)
         return arrays
 
+    def gain_arrays(self, K: np.ndarray):
+        """``(A + B K, K' (dt R) K)`` of a constant gain, computed once per gain object."""
+        hit = self._gain_cache.get(id(K))
+        if hit is not None and hit[0] is K:
+            return hit[1]
+        arrays = (self.model.A + self.model.B @ K, K.T @ self.dtR @ K)
+        self._gain_cache[id(K)] = (K, arrays)
+        return arrays
+
     def reference(self, P0: np.ndarray, Pt0: np.ndarray, edge: EdgeData) -> PathBeliefs:
         return propagate_reference(self, P0, Pt0, edge)
+
+
+class _EdgeStore:
+    """The per-step data of every edge a :class:`Propagator` has propagated along, in
+    concatenated arrays, and its scalars by row: a batch gathers its padded ``(N, Tmax +
+    1)`` arrays with one fancy index each instead of concatenating every edge's arrays.
+
+    Row 0 of the step arrays is the padding beyond an edge's end (noise variance 0,
+    position 0, clearance and depth ``inf``).  Edges are registered on first use (by
+    identity; the store keeps them, so identities stay unique) and their arrays are read
+    then: an :class:`EdgeData` is not to be modified after it has been propagated along
+    (as for :meth:`Propagator.tv_arrays`)."""
+
+    def __init__(self, nm: int, n: int) -> None:
+        self.nm, self.n = nm, n
+        self.row_of: dict[int, int] = {}
+        self.edges: list[EdgeData] = []
+        self.rows = 0
+        self.T = np.zeros(0, dtype=np.int64)
+        self.start = np.zeros(0, dtype=np.int64)
+        self.cost = np.zeros(0)
+        self.out_var = np.zeros(0)
+        self.has_depth = np.zeros(0, dtype=bool)
+        self.gid = np.zeros(0, dtype=np.int64)      # constant-gain group, -1: time-varying
+        self._gains: list[np.ndarray] = []
+        self.steps = 1
+        self.noise_var = np.zeros(1)
+        self.pos = np.zeros((1, nm))
+        self.clear = np.full(1, np.inf)
+        self.depth = np.full(1, np.inf)
+        # the time-varying per-step matrices (A, A + B K, G G', w K' R K) of the rows that
+        # were propagated along in a time-varying batch; row 0 is zero padding
+        self.tv_start = np.zeros(0, dtype=np.int64)     # 0: not stored yet
+        self.tv_steps = 1
+        self.tv = np.zeros((4, 1, n, n))
+
+    def tv_stack(self, prop, urow: np.ndarray, uniq: list, Tmax: int) -> tuple:
+        """``(A, Acl, GG, KRK)``, each ``(U, Tmax, n, n)``, of the rows ``urow`` (edges
+        ``uniq``) padded with zeros beyond each edge's end (:meth:`Propagator.tv_arrays`,
+        gathered from the store)."""
+        if self.tv_start.shape[0] < self.rows:
+            self.tv_start = self._grow(self.tv_start, self.rows, 0)
+        starts = self.tv_start[urow]
+        missing = np.flatnonzero(starts == 0).tolist()
+        if missing:
+            new = [uniq[j] for j in missing]
+            lens = [int(e.T) for e in new]
+            s0, total = self.tv_steps, sum(lens)
+            if s0 + total > self.tv.shape[1]:
+                grown = np.zeros((4, max(s0 + total, 2 * self.tv.shape[1]), self.n, self.n))
+                grown[:, :s0] = self.tv[:, :s0]
+                self.tv = grown
+            at = s0
+            for j, e, T in zip(missing, new, lens, strict=True):
+                for q, X in enumerate(prop.tv_arrays(e)):
+                    self.tv[q, at:at + T] = X
+                self.tv_start[urow[j]] = at
+                at += T
+            self.tv_steps = at
+            starts = self.tv_start[urow]
+        ks = np.arange(Tmax)
+        tidx = np.where(ks[None, :] < self.T[urow][:, None], starts[:, None] + ks[None, :], 0)
+        return tuple(self.tv[q][tidx] for q in range(4))
+
+    def _gain_id(self, e: EdgeData) -> int:
+        if not e.time_invariant:
+            return -1
+        K = e.K
+        for j, G in enumerate(self._gains):
+            if G is K:
+                return j
+        for j, G in enumerate(self._gains):
+            if np.array_equal(K, G):
+                return j
+        self._gains.append(K)
+        return len(self._gains) - 1
+
+    @staticmethod
+    def _grow(a: np.ndarray, size: int, fill) -> np.ndarray:
+        if size <= a.shape[0]:
+            return a
+        out = np.full((max(size, 2 * a.shape[0]), *a.shape[1:]), fill, dtype=a.dtype)
+        out[:a.shape[0]] = a
+        return out
+
+    def lookup(self, edges) -> np.ndarray:
+        """The rows of ``edges`` (registering the new ones)."""
+        get = self.row_of.get
+        rows = [get(id(e), -1) for e in edges]
+        if -1 in rows:
+            new = {}
+            for e, r in zip(edges, rows, strict=True):
+                if r < 0:
+                    new.setdefault(id(e), e)
+            self._register(list(new.values()))
+            rows = [get(id(e)) for e in edges]
+        return np.array(rows, dtype=np.int64)
+
+    def _register(self, new: list[EdgeData]) -> None:
+        k = len(new)
+        r0, s0 = self.rows, self.steps
+        lens = [int(e.T) + 1 for e in new]
+        total = sum(lens)
+        for name, fill in (("T", 0), ("start", 0), ("cost", 0.0), ("out_var", np.nan),
+                           ("has_depth", False), ("gid", -1)):
+            setattr(self, name, self._grow(getattr(self, name), r0 + k, fill))
+        self.T[r0:r0 + k] = [e.T for e in new]
+        self.start[r0:r0 + k] = s0 + np.cumsum([0, *lens[:-1]])
+        self.cost[r0:r0 + k] = [e.cost for e in new]
+        self.out_var[r0:r0 + k] = np.array([e.out_var for e in new], dtype=float)
+        self.has_depth[r0:r0 + k] = [e.depth is not None for e in new]
+        self.gid[r0:r0 + k] = [self._gain_id(e) for e in new]
+        for name, fill in (("noise_var", 0.0), ("pos", 0.0), ("clear", np.inf),
+                           ("depth", np.inf)):
+            setattr(self, name, self._grow(getattr(self, name), s0 + total, fill))
+        self.noise_var[s0:s0 + total] = np.concatenate([e.noise_var for e in new])
+        self.pos[s0:s0 + total] = np.concatenate([e.pos for e in new])
+        self.clear[s0:s0 + total] = np.concatenate([e.clearance for e in new])
+        if any(e.depth is not None for e in new):
+            self.depth[s0:s0 + total] = np.concatenate(
+                [e.depth if e.depth is not None else np.full(n, np.inf)
+                 for e, n in zip(new, lens, strict=True)])
+        for j, e in enumerate(new):
+            self.row_of[id(e)] = r0 + j
+        self.edges += new
+        self.rows, self.steps = r0 + k, s0 + total
 
 
 def _sym(X: np.ndarray) -> np.ndarray:
@@ -272,81 +442,59 @@ def propagate_batch(
     """
     N = len(edges)
     n, ny = prop.n, prop.ny
-    out_P = np.empty((N, n, n))
-    out_Pt = np.empty((N, n, n))
-    cost = np.array([e.cost for e in edges], dtype=float)
     if N == 0:
-        return BatchResult(np.zeros(0, bool), out_P, out_Pt, cost, np.zeros(0), np.zeros(0, int), 0,
-                           np.zeros(0, int))
-    Ts = np.array([e.T for e in edges])
+        return BatchResult(np.zeros(0, bool), np.empty((0, n, n)), np.empty((0, n, n)),
+                           np.zeros(0), np.zeros(0), np.zeros(0, int), 0, np.zeros(0, int))
+    # the edges' per-step data and scalars, from the propagator's store (row per edge)
+    store = prop.store
+    erow = store.lookup(edges)
+    cost = store.cost[erow]
+    Ts = store.T[erow]
     order = np.argsort(-Ts, kind="stable")
     Ts_sorted = Ts[order]
     Tmax = int(Ts_sorted[0])
     Pt = np.array(Pt0, dtype=float)[order]
     Ph = np.array(P0, dtype=float)[order] - Pt
-    sorted_edges = [edges[i] for i in order]
-
-    # Stacked per-step data, padded to Tmax: once per distinct edge of the batch (the
-    # nodes of a vertex share its out-edges), then gathered per pair.
-    slot: dict[int, int] = {}
-    eidx = np.array([slot.setdefault(id(e), len(slot)) for e in sorted_edges], dtype=np.int64)
-    uniq = [None] * len(slot)
-    for j, e in zip(eidx.tolist(), sorted_edges, strict=True):
-        uniq[j] = e
-    U = len(uniq)
-    noise_var = np.zeros((U, Tmax + 1))
-    nm = len(prop.marg)
-    pos = np.zeros((U, Tmax + 1, nm))
-    clear = np.full((U, Tmax + 1), np.inf)
-    margin = prop.margin_sigma > 0 and all(e.depth is not None for e in uniq)
+    srow = erow[order]
+    # padded to Tmax: step k of pair i is row start + k of the store while k <= T_i, the
+    # padding row 0 beyond
+    ks = np.arange(Tmax + 1)
+    within = ks[None, :] <= Ts_sorted[:, None]
+    sidx = np.where(within, store.start[srow][:, None] + ks[None, :], 0)
+    noise_var = store.noise_var[sidx]
+    pos = store.pos[sidx]
+    clear = store.clear[sidx]
+    margin = prop.margin_sigma > 0 and bool(store.has_depth[srow].all())
     if margin:
-        depth = np.full((U, Tmax + 1), np.inf)
-        out_var = np.array([e.out_var for e in sorted_edges], dtype=float)[:, None, None]
-    # scatter the per-edge arrays (edge j fills row j, columns 0..T_j) in one call each
-    lens = np.array([e.T for e in uniq]) + 1
-    rows = np.repeat(np.arange(U), lens)
-    cols = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
-    noise_var[rows, cols] = np.concatenate([e.noise_var for e in uniq])
-    pos[rows, cols] = np.concatenate([e.pos for e in uniq])
-    clear[rows, cols] = np.concatenate([e.clearance for e in uniq])
-    if margin:
-        depth[rows, cols] = np.concatenate([e.depth for e in uniq])
-        depth = depth[eidx]
-    noise_var, pos, clear = noise_var[eidx], pos[eidx], clear[eidx]
+        depth = store.depth[sidx]
+        out_var = store.out_var[srow][:, None, None]
     # The constant-gain fast path needs one gain for the whole batch.
-    K0 = sorted_edges[0].K
-    tv = not all(e.time_invariant and (e.K is K0 or np.array_equal(e.K, K0))
-                 for e in sorted_edges)
-    R = prop.dtR
+    gid = store.gid[srow]
+    tv = not (gid[0] >= 0 and bool((gid == gid[0]).all()))
+    ekf = prop.ekf
+    if tv or ekf:
+        # once per distinct edge of the batch (the nodes of a vertex share its out-edges),
+        # in the order of first appearance; pair i uses row eidx[i]
+        urow, first, eidx = np.unique(srow, return_index=True, return_inverse=True)
+        rank = np.argsort(first, kind="stable")
+        urow = urow[rank]
+        eidx = np.argsort(rank)[eidx.reshape(-1)].astype(np.int64)
+        uniq = [store.edges[r] for r in urow.tolist()]
+        U = len(uniq)
+        lens = store.T[urow] + 1
+        rows = np.repeat(np.arange(U), lens)
+        cols = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
     if tv:
         # per-edge A, A + B K, G G' and the weighted K' R K (cached on the propagator),
-        # stacked once per distinct edge; pair i uses row eidx[i]
-        A = np.zeros((U, Tmax, n, n))
-        Acl = np.zeros((U, Tmax, n, n))
-        GG = np.zeros((U, Tmax, n, n))
-        KRK = np.zeros((U, Tmax, n, n))
-        for j, e in enumerate(uniq):
-            Ae, Acle, GGe, KRKe = prop.tv_arrays(e)
-            A[j, : e.T] = Ae
-            Acl[j, : e.T] = Acle
-            GG[j, : e.T] = GGe
-            KRK[j, : e.T] = KRKe
+        # stacked once per distinct edge
+        A, Acl, GG, KRK = store.tv_stack(prop, urow, uniq, Tmax)
     else:
-        # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
-        # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
-        Kc = sorted_edges[0].K
+        Kc = edges[int(order[0])].K
         A_c = prop.model.A
-        Acl_c = A_c + prop.model.B @ Kc
-        KA_T = np.kron(A_c, A_c).T
-        KAcl_T = np.kron(Acl_c, Acl_c).T
-        KRK_flat = (Kc.T @ R @ Kc).T.reshape(-1)
-        GG_flat = prop.GG.reshape(-1)
+        Acl_c, KRK_c = prop.gain_arrays(Kc)
     C = prop.C
-    eye_ny = np.eye(ny)
-    ekf = prop.ekf
-    c_is_identity = (not ekf) and C.shape == (n, n) and np.array_equal(C, np.eye(n))
+    c_is_identity = prop.c_is_identity
     if ekf:
-        # per distinct edge, like the other per-step data; pair i reads row eidx[i]
         Hs, Vs, Gs, DGs, has_g = _stack_sensor(uniq, rows, cols, U, Tmax, n, ny)
 
     # Keep every step's position-marginal covariance for one vectorised chance check.
@@ -360,7 +508,7 @@ def propagate_batch(
         compiled = _kernels.propagate_time_invariant(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos,
-            A_c, Acl_c, prop.GG, Kc.T @ R @ Kc)
+            A_c, Acl_c, prop.GG, KRK_c)
     elif tv and c_is_identity and plain:
         compiled = _kernels.propagate_time_varying(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
@@ -371,9 +519,7 @@ def propagate_batch(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, marg,
             A if tv else A_c, Acl if tv else Acl_c, GG if tv else prop.GG,
-            KRK if tv else Kc.T @ R @ Kc, tv, eidx=eidx if tv else None)
-    ix = np.ix_(prop.pos, prop.pos)
-    ixm = np.ix_(marg, marg)
+            KRK if tv else KRK_c, tv, eidx=eidx if tv else None)
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
@@ -384,6 +530,16 @@ def propagate_batch(
         fb_cost = np.zeros(N)
         steps = 0
         Tmax_loop = Tmax
+        ix = np.ix_(prop.pos, prop.pos)
+        ixm = np.ix_(marg, marg)
+        eye_ny = np.eye(ny)
+        if not tv:
+            # Constant matrices: X -> M X M' is the linear map kron(M, M) on flattened X,
+            # one (a, n^2) x (n^2, n^2) product instead of two broadcast batched products.
+            KA_T = np.kron(A_c, A_c).T
+            KAcl_T = np.kron(Acl_c, Acl_c).T
+            KRK_flat = KRK_c.T.reshape(-1)
+            GG_flat = prop.GG.reshape(-1)
     active = N
     for k in range(Tmax_loop):
         while active > 0 and Ts_sorted[active - 1] <= k:
@@ -443,16 +599,21 @@ def propagate_batch(
     finite &= np.isfinite(pos).all(axis=(1, 2))
     bad |= ~finite
 
-    # Chance constraint at steps 1..T of every pair, in one call.
-    ks = np.arange(Tmax + 1)[None, :]
-    mask = (ks >= 1) & (ks <= Ts_sorted[:, None])
-    mask &= ~bad[:, None]
-    probs = np.zeros((N, Tmax + 1))
-    if mask.any():
-        probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
-    max_prob = probs.max(axis=1)
-    worst_step = probs.argmax(axis=1)
-    viol = (probs >= prop.chance.delta).any(axis=1)
+    # Chance constraint at steps 1..T of every pair: read in place where the evaluator
+    # can, else gathered for one call.
+    fused = prop.chance_pairs(Ts_sorted, bad, pos, pcov, clear) if d == 2 else None
+    if fused is not None:
+        max_prob, worst_step, viol = fused
+    else:
+        mask = within
+        mask[:, 0] = False
+        mask &= ~bad[:, None]
+        probs = np.zeros((N, Tmax + 1))
+        if mask.any():
+            probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
+        max_prob = probs.max(axis=1)
+        worst_step = probs.argmax(axis=1)
+        viol = (probs >= prop.chance.delta).any(axis=1)
     reason = np.where(bad, NON_FINITE, np.where(viol, CHANCE, OK))
 
     inv = np.empty(N, dtype=int)
