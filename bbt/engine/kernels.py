@@ -402,7 +402,7 @@ _lam_max3_jit = None if numba is None else numba.njit(inline="always")(_lam_max3
 
 
 def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
-                    A, Acl, GG, KRK, eidx, n, d, tv):  # pragma: no cover - compiled
+                    A, Acl, GG, KRK, eidx, n, d, tv, dpos):  # pragma: no cover - compiled
     """The covariance recursion of :func:`bbt.engine.propagation.propagate_batch` for
     ``A``, ``Acl = A + B K``, ``G G'``, ``K'RK`` given as ``(E, T, n, n)`` stacks (``tv``:
     per edge and step; pair ``i`` runs along edge ``eidx[i]``) or ``(1, 1, n, n)``
@@ -455,7 +455,7 @@ def _propagate_core(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_mar
             _congruence_jit(Aclk, Ph, zero, tmp, M, n)      # M = Acl P^ Acl'
             var = noise_var[i, k + 1]
             if use_margin:
-                if d == 2:
+                if dpos == 2:
                     sa = M[p0, p0] + Pm[p0, p0]
                     sc = M[p1, p1] + Pm[p1, p1]
                     sb = 0.5 * ((M[p0, p1] + Pm[p0, p1]) + (M[p1, p0] + Pm[p1, p0]))
@@ -530,7 +530,7 @@ def _propagate_ti(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
                   A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
     """:func:`_propagate_core` for any state dimension (planar position)."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, False)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, False, 2)
 
 
 def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
@@ -538,7 +538,7 @@ def _propagate_ti4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_marg
     """:func:`_propagate_core` compiled for n = 4 (the double integrator): the constant
     loop bounds let LLVM unroll the 4x4 products, ~2.7x the generic kernel, same results."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, marg, A, Acl, GG, KRK, eidx, 4, 2, False)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, 4, 2, False, 2)
 
 
 def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
@@ -546,7 +546,7 @@ def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
     """:func:`_propagate_core` with per-pair, per-step matrices (time-varying gains and
     linearisations: Dubins, symbolic models)."""
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, True)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, True, 2)
 
 
 _propagate_ti_jit = _njit(_propagate_ti)
@@ -1514,19 +1514,22 @@ def mc_tail_counts3(env, mu, L, reach, start, limit, zs):
 
 
 def _propagate3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
-                A, Acl, GG, KRK, eidx, tv):  # pragma: no cover - compiled
+                A, Acl, GG, KRK, eidx, tv, dpos):  # pragma: no cover - compiled
     return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
-                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 3, tv)
+                               use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 3, tv,
+                               dpos)
 
 
 _propagate3_jit = _njit(_propagate3)
 
 
 def propagate_marginal3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, marg,
-                        A, Acl, GG, KRK, tv: bool, eidx=None):
+                        A, Acl, GG, KRK, tv: bool, eidx=None, dpos: int = 3):
     """Compiled recursion (constant ``(n, n)`` matrices, or ``(E, Tmax, n, n)`` stacks of
-    ``E`` edges when ``tv``, pair ``i`` along edge ``eidx[i]``, default ``i``) with a 3-D
-    position marginal ``marg``, or None without Numba."""
+    ``E`` edges when ``tv``, pair ``i`` along edge ``eidx[i]``, default ``i``) with a
+    3-entry chance marginal ``marg``: a 3-D position (``dpos = 3``), or a planar position
+    and the heading of a robot with a footprint (``dpos = 2``: the sensing-margin rule reads
+    the position, the first two entries), or None without Numba."""
     if _off() or _propagate3_jit is None:
         return None
     N, n = P0.shape[0], P0.shape[1]
@@ -1546,4 +1549,4 @@ def propagate_marginal3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, mar
         bool(use_margin), np.asarray(marg, dtype=np.int64),
         np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(Acl, dtype=float),
         np.ascontiguousarray(GG, dtype=float), np.ascontiguousarray(KRK, dtype=float),
-        np.ascontiguousarray(eidx, dtype=np.int64), bool(tv))
+        np.ascontiguousarray(eidx, dtype=np.int64), bool(tv), int(dpos))

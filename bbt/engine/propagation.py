@@ -514,12 +514,13 @@ def propagate_batch(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, prop.pos, A, Acl, GG, KRK,
             eidx=eidx)
-    elif c_is_identity and d == 3 and len(prop.pos) == 3 and marg == prop.pos:
+    elif c_is_identity and d == 3 and list(marg[:len(prop.pos)]) == list(prop.pos):
+        # a 3-D position, or a planar position and the footprint's heading
         compiled = _kernels.propagate_marginal3(
             Ph + Pt, Pt, Ts_sorted, noise_var, depth if margin else None,
             out_var if margin else None, prop.margin_sigma, marg,
             A if tv else A_c, Acl if tv else Acl_c, GG if tv else prop.GG,
-            KRK if tv else KRK_c, tv, eidx=eidx if tv else None)
+            KRK if tv else KRK_c, tv, eidx=eidx if tv else None, dpos=len(prop.pos))
     bad = np.zeros(N, dtype=bool)
     if compiled is not None:
         P_end, Pt, fb_cost, pcov = compiled
