@@ -425,6 +425,25 @@ _mc_counts_jit = _kernels._njit(_mc_counts)
 _pose_clearances_jit = _kernels._njit(_pose_clearances)
 
 
+def _warm_up() -> None:
+    """Compile (or load) the footprint kernels on a tiny map, so that a planner's clock does
+    not include it (registered in :data:`bbt.engine.kernels.WARMERS`)."""
+    if _kernels._off() or _poses_hit_jit is None:
+        return
+    from bbt.engine.environment import box
+
+    env = Environment([[0.0, 2.0], [0.0, 2.0]], [box(1.0, 1.0, 1.5, 1.5)])
+    fp = Footprint([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]], 2)
+    poses = np.array([[0.5, 0.5, 0.0], [1.2, 1.2, 0.3]])
+    footprints_collide(env, fp, poses)
+    pose_clearances(env, fp, poses)
+    mc_counts(env, fp, poses, np.broadcast_to(np.eye(3), (2, 3, 3)) * 0.01,
+              np.zeros(2, np.int64), np.ones(2, np.int64), np.zeros((4, 3)))
+
+
+_kernels.WARMERS.append(_warm_up)
+
+
 def _kernel_geometry(env: Environment, fp: Footprint):
     """The arrays the compiled tests take, or None when they cannot serve (Numba off, a
     non-convex footprint or obstacle)."""

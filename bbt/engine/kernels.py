@@ -1361,7 +1361,14 @@ def _warm_stamp():
     return root / f"bbt-kernels-{digest}.stamp"
 
 
+#: Functions that compile other modules' kernels in :func:`warm_up` (registered by those
+#: modules on import, e.g. :mod:`bbt.engine.footprint`).
+WARMERS: list = []
+
+
 def _compile_all() -> None:
+    for warm in WARMERS:
+        warm()
     z = np.zeros(1)
     box = np.array([[0.0, 0.0, 1.0, 1.0]])
     _mc_tail_counts_jit(z, z, z + 1, z, z + 1, np.zeros(1, np.int64), np.ones(1, np.int64),
