@@ -258,52 +258,80 @@ def _obstacle_vertices(env: Environment) -> list[np.ndarray]:
 
 
 # ---------------------------------------------------------------------- compiled twins
+def _place(px, py, c, s, bx, by, vx, vy, xmin, xmax, ymin, ymax):  # pragma: no cover
+    """Place the footprint's vertices at ``(px, py)`` with heading ``(cos, sin) = (c, s)``
+    into ``vx, vy``.  Returns their bounding box ``lo_x, hi_x, lo_y, hi_y``, the least
+    distance of a vertex to a side of the bounds, and whether every vertex is strictly
+    inside them."""
+    lo_x = np.inf
+    hi_x = -np.inf
+    lo_y = np.inf
+    hi_y = -np.inf
+    wall = np.inf
+    inside = True
+    for j in range(bx.shape[0]):
+        x = px + c * bx[j] - s * by[j]
+        y = py + s * bx[j] + c * by[j]
+        inside = inside and (x > xmin and x < xmax and y > ymin and y < ymax)
+        vx[j] = x
+        vy[j] = y
+        wall = min(wall, x - xmin, xmax - x, y - ymin, ymax - y)
+        lo_x = min(lo_x, x)
+        hi_x = max(hi_x, x)
+        lo_y = min(lo_y, y)
+        hi_y = max(hi_y, y)
+    return lo_x, hi_x, lo_y, hi_y, wall, inside
+
+
+def _sat_gap(o, px, py, c, s, vx, vy, face_start, face_a, face_b, vert_start, verts, fnx,
+             fny, foff, stop):  # pragma: no cover - compiled
+    """The separating-axis gap between the placed footprint (``vx, vy``) and obstacle
+    ``o``: the largest, over the obstacle's and the footprint's unit face normals, of the
+    distance between the two projections (> 0: separated, and a lower bound of their
+    Euclidean distance).  Returns the first gap above ``stop`` as soon as it is found."""
+    g = -np.inf
+    for f in range(face_start[o], face_start[o + 1]):
+        m = np.inf
+        for j in range(vx.shape[0]):
+            m = min(m, vx[j] * face_a[f, 0] + vy[j] * face_a[f, 1])
+        g = max(g, m - face_b[f])
+        if g > stop:
+            return g
+    for e in range(fnx.shape[0]):
+        nx = c * fnx[e] - s * fny[e]
+        ny = s * fnx[e] + c * fny[e]
+        off = foff[e] + nx * px + ny * py
+        m = np.inf
+        for w in range(vert_start[o], vert_start[o + 1]):
+            m = min(m, nx * verts[w, 0] + ny * verts[w, 1])
+        g = max(g, m - off)
+        if g > stop:
+            return g
+    return g
+
+
+_place_jit = (None if _kernels.numba is None
+              else _kernels.numba.njit(inline="always")(_place))
+_sat_gap_jit = (None if _kernels.numba is None
+                else _kernels.numba.njit(inline="always")(_sat_gap))
+
+
 def _pose_hit(px, py, th, bx, by, vx, vy, xmin, xmax, ymin, ymax, obs_bbox, face_start,
               face_a, face_b, vert_start, verts, fnx, fny, foff, tol):  # pragma: no cover
     """One pose of :func:`footprints_collide` for a convex footprint and convex obstacles
     (the compiled twin of the NumPy code: the same tests, point by point)."""
     c = np.cos(th)
     s = np.sin(th)
-    nv = bx.shape[0]
-    lo_x = np.inf
-    hi_x = -np.inf
-    lo_y = np.inf
-    hi_y = -np.inf
-    for j in range(nv):
-        x = px + c * bx[j] - s * by[j]
-        y = py + s * bx[j] + c * by[j]
-        if not (x > xmin and x < xmax and y > ymin and y < ymax):
-            return True
-        vx[j] = x
-        vy[j] = y
-        lo_x = min(lo_x, x)
-        hi_x = max(hi_x, x)
-        lo_y = min(lo_y, y)
-        hi_y = max(hi_y, y)
+    lo_x, hi_x, lo_y, hi_y, _, inside = _place_jit(px, py, c, s, bx, by, vx, vy, xmin, xmax,
+                                                   ymin, ymax)
+    if not inside:
+        return True
     for o in range(obs_bbox.shape[0]):
         if (lo_x > obs_bbox[o, 2] or hi_x < obs_bbox[o, 0] or lo_y > obs_bbox[o, 3]
                 or hi_y < obs_bbox[o, 1]):
             continue
-        separated = False
-        for f in range(face_start[o], face_start[o + 1]):
-            m = np.inf
-            for j in range(nv):
-                m = min(m, vx[j] * face_a[f, 0] + vy[j] * face_a[f, 1])
-            if m - face_b[f] > tol:
-                separated = True
-                break
-        if not separated:
-            for e in range(fnx.shape[0]):
-                nx = c * fnx[e] - s * fny[e]
-                ny = s * fnx[e] + c * fny[e]
-                off = foff[e] + nx * px + ny * py
-                m = np.inf
-                for w in range(vert_start[o], vert_start[o + 1]):
-                    m = min(m, nx * verts[w, 0] + ny * verts[w, 1])
-                if m - off > tol:
-                    separated = True
-                    break
-        if not separated:
+        if not (_sat_gap_jit(o, px, py, c, s, vx, vy, face_start, face_a, face_b, vert_start,
+                             verts, fnx, fny, foff, tol) > tol):
             return True
     return False
 
@@ -368,30 +396,16 @@ def _pose_clearances(P, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start, fa
     is a lower bound of the Euclidean distance)."""
     n = P.shape[0]
     out = np.zeros(n)
-    nv = bx.shape[0]
-    vx = np.empty(nv)
-    vy = np.empty(nv)
+    vx = np.empty(bx.shape[0])
+    vy = np.empty(bx.shape[0])
     for i in range(n):
         px, py, th = P[i, 0], P[i, 1], P[i, 2]
         if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(th)):
             continue
         c = np.cos(th)
         s = np.sin(th)
-        best = np.inf
-        lo_x = np.inf
-        hi_x = -np.inf
-        lo_y = np.inf
-        hi_y = -np.inf
-        for j in range(nv):
-            x = px + c * bx[j] - s * by[j]
-            y = py + s * bx[j] + c * by[j]
-            vx[j] = x
-            vy[j] = y
-            best = min(best, x - xmin, xmax - x, y - ymin, ymax - y)
-            lo_x = min(lo_x, x)
-            hi_x = max(hi_x, x)
-            lo_y = min(lo_y, y)
-            hi_y = max(hi_y, y)
+        lo_x, hi_x, lo_y, hi_y, best, _ = _place_jit(px, py, c, s, bx, by, vx, vy, xmin,
+                                                     xmax, ymin, ymax)
         if best <= 0.0:
             continue
         for o in range(obs_bbox.shape[0]):
@@ -400,19 +414,8 @@ def _pose_clearances(P, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start, fa
             g = np.sqrt(gx * gx + gy * gy)
             if g >= best:
                 continue
-            for f in range(face_start[o], face_start[o + 1]):
-                m = np.inf
-                for j in range(nv):
-                    m = min(m, vx[j] * face_a[f, 0] + vy[j] * face_a[f, 1])
-                g = max(g, m - face_b[f])
-            for e in range(fnx.shape[0]):
-                nx = c * fnx[e] - s * fny[e]
-                ny = s * fnx[e] + c * fny[e]
-                off = foff[e] + nx * px + ny * py
-                m = np.inf
-                for w in range(vert_start[o], vert_start[o + 1]):
-                    m = min(m, nx * verts[w, 0] + ny * verts[w, 1])
-                g = max(g, m - off)
+            g = max(g, _sat_gap_jit(o, px, py, c, s, vx, vy, face_start, face_a, face_b,
+                                    vert_start, verts, fnx, fny, foff, np.inf))
             best = min(best, max(g, 0.0))
             if best <= 0.0:
                 break
