@@ -85,6 +85,32 @@ def _njit(fn):
     return numba.njit(cache=True, nogil=True)(fn)
 
 
+def _point_hit(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a, gen_b,
+               tol):  # pragma: no cover - compiled
+    """One point of :meth:`bbt.engine.environment.Environment.in_collision` for box and
+    convex obstacles: outside or on the bounds, inside or on a box, or within ``tol`` inside
+    every face of a convex obstacle."""
+    if not (x > xmin and x < xmax and y > ymin and y < ymax):
+        return True
+    for j in range(boxes.shape[0]):
+        if x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1] and y <= boxes[j, 3]:
+            return True
+    for g in range(gen_bbox.shape[0]):
+        if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
+                and y <= gen_bbox[g, 3]):
+            inside = True
+            for f in range(gen_start[g], gen_start[g + 1]):
+                if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
+                    inside = False
+                    break
+            if inside:
+                return True
+    return False
+
+
+_point_hit_jit = None if numba is None else numba.njit(inline="always")(_point_hit)
+
+
 def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, ymin, ymax,
                     boxes, gen_bbox, gen_start, gen_a, gen_b, tol):  # pragma: no cover
     """Per step ``s``: how many of the samples ``z[start[s]:]`` put ``mu + L z`` in collision,
@@ -94,8 +120,6 @@ def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, y
     obstacle."""
     S = mu0.shape[0]
     N = z0.shape[0]
-    nb = boxes.shape[0]
-    ng = gen_bbox.shape[0]
     out = np.zeros(S, dtype=np.int64)
     tested = np.zeros(S, dtype=np.int64)
     for s in range(S):
@@ -109,25 +133,8 @@ def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, y
         for i in range(start[s], N):
             x = m0 + a * z0[i]
             y = m1 + (b * z0[i] + c * z1[i])
-            hit = not (x > xmin and x < xmax and y > ymin and y < ymax)
-            if not hit:
-                for j in range(nb):
-                    if (x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1]
-                            and y <= boxes[j, 3]):
-                        hit = True
-                        break
-            if not hit:
-                for g in range(ng):
-                    if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
-                            and y <= gen_bbox[g, 3]):
-                        inside = True
-                        for f in range(gen_start[g], gen_start[g + 1]):
-                            if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
-                                inside = False
-                                break
-                        if inside:
-                            hit = True
-                            break
+            hit = _point_hit_jit(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start,
+                                 gen_a, gen_b, tol)
             tested[s] += 1
             if hit:
                 cnt += 1
@@ -200,8 +207,6 @@ def _mc_step(m0, m1, c00, c01, c10, c11, clr, norms, z0, z1, radius, tol4, delta
     Returns ``(probability, points tested)`` for the mean ``(m0, m1)``, the covariance
     ``[[c00, c01], [c10, c11]]`` and the clearance ``clr``."""
     N = z0.shape[0]
-    nb = boxes.shape[0]
-    ng = gen_bbox.shape[0]
     a = c00
     b = 0.5 * (c01 + c10)
     c = c11
@@ -242,25 +247,8 @@ def _mc_step(m0, m1, c00, c01, c10, c11, clr, norms, z0, z1, radius, tol4, delta
     for i in range(lo, N):
         x = m0 + l11 * z0[i]
         y = m1 + (l21 * z0[i] + l22 * z1[i])
-        hit = not (x > xmin and x < xmax and y > ymin and y < ymax)
-        if not hit:
-            for j in range(nb):
-                if (x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1]
-                        and y <= boxes[j, 3]):
-                    hit = True
-                    break
-        if not hit:
-            for g in range(ng):
-                if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
-                        and y <= gen_bbox[g, 3]):
-                    inside = True
-                    for f in range(gen_start[g], gen_start[g + 1]):
-                        if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
-                            inside = False
-                            break
-                    if inside:
-                        hit = True
-                        break
+        hit = _point_hit_jit(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a,
+                             gen_b, tol)
         tested += 1
         if hit:
             cnt += 1
