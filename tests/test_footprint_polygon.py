@@ -74,17 +74,25 @@ def test_touching_counts_and_non_finite_poses_collide():
     assert footprints_collide(ws, fp, poses).tolist() == [True, False, True, True, True]
 
 
-def test_clearance_is_a_lower_bound_of_the_placed_footprints_distance():
-    ws = Environment([[0, 10], [0, 10]], [box(4, 0.5, 4.5, 3), TRI])
-    fp = Footprint(KITE, 2)
-    env = FootprintEnvironment.from_workspace(ws, fp)
-    rng = np.random.default_rng(5)
+def _random_poses_and_distances(ws: Environment, fp: Footprint, seed: int):
+    """3000 random poses on the 10 x 10 map, shapely's distance from each placed footprint
+    to the obstacles and walls (0 where it collides, by :func:`brute`), and the collisions."""
+    rng = np.random.default_rng(seed)
     poses = np.column_stack([rng.uniform(0, 10, (3000, 2)), rng.uniform(-4, 4, 3000)])
     polys = fp.polygons(poses)
     walls = shapely.box(0, 0, 10, 10).exterior
     d = np.minimum(shapely.distance(shapely.union_all(ws.obstacles), polys),
                    shapely.distance(walls, polys))
-    d[brute(ws, fp, poses)] = 0.0
+    hit = brute(ws, fp, poses)
+    d[hit] = 0.0
+    return poses, d, hit
+
+
+def test_clearance_is_a_lower_bound_of_the_placed_footprints_distance():
+    ws = Environment([[0, 10], [0, 10]], [box(4, 0.5, 4.5, 3), TRI])
+    fp = Footprint(KITE, 2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    poses, d, _ = _random_poses_and_distances(ws, fp, seed=5)
     c = env.clearance(poses)
     assert (c <= d + 1e-9).all() and (c > 0).mean() > 0.1
     # positions without a heading: the circumscribed disc, also a lower bound
@@ -136,14 +144,7 @@ def test_pose_clearance_is_a_lower_bound_tighter_than_the_disc():
     ws = Environment([[0, 10], [0, 10]], [box(4, 0.5, 4.5, 3), TRI])
     fp = Footprint(KITE, 2)
     env = FootprintEnvironment.from_workspace(ws, fp)
-    rng = np.random.default_rng(7)
-    poses = np.column_stack([rng.uniform(0, 10, (3000, 2)), rng.uniform(-4, 4, 3000)])
-    polys = fp.polygons(poses)
-    walls = shapely.box(0, 0, 10, 10).exterior
-    d = np.minimum(shapely.distance(shapely.union_all(ws.obstacles), polys),
-                   shapely.distance(walls, polys))
-    hit = brute(ws, fp, poses)
-    d[hit] = 0.0
+    poses, d, hit = _random_poses_and_distances(ws, fp, seed=7)
     c = pose_clearances(ws, fp, poses)
     assert (c <= d + 1e-9).all()
     assert (c[hit] == 0).all() and (c[~hit] > 0).mean() > 0.95
