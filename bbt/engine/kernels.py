@@ -85,30 +85,64 @@ def _njit(fn):
     return numba.njit(cache=True, nogil=True)(fn)
 
 
-def _point_hit(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a, gen_b,
-               tol):  # pragma: no cover - compiled
+def _point_hits(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a, gen_b,
+                tol):  # pragma: no cover - compiled
     """One point of :meth:`bbt.engine.environment.Environment.in_collision` for box and
-    convex obstacles: outside or on the bounds, inside or on a box, or within ``tol`` inside
-    every face of a convex obstacle."""
-    if not (x > xmin and x < xmax and y > ymin and y < ymax):
-        return True
+    convex obstacles, as an integer (1 for a collision): outside or on the bounds, inside or
+    on a box, or within ``tol`` inside every face of a convex obstacle.  Computed without
+    branches: the comparisons combined with ``&`` and ``|`` instead of ``and``, ``or`` and early
+    returns, so that the caller's loop over points has no data-dependent jumps (the
+    branchy form mispredicts on most points of a tail and cost ~90 ns a point)."""
+    hit = 1 - int((x > xmin) & (x < xmax) & (y > ymin) & (y < ymax))
     for j in range(boxes.shape[0]):
-        if x >= boxes[j, 0] and x <= boxes[j, 2] and y >= boxes[j, 1] and y <= boxes[j, 3]:
-            return True
+        hit |= int((x >= boxes[j, 0]) & (x <= boxes[j, 2]) & (y >= boxes[j, 1])
+                   & (y <= boxes[j, 3]))
     for g in range(gen_bbox.shape[0]):
-        if (x >= gen_bbox[g, 0] and x <= gen_bbox[g, 2] and y >= gen_bbox[g, 1]
-                and y <= gen_bbox[g, 3]):
-            inside = True
-            for f in range(gen_start[g], gen_start[g + 1]):
-                if x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol:
-                    inside = False
-                    break
-            if inside:
-                return True
-    return False
+        inside = int((x >= gen_bbox[g, 0]) & (x <= gen_bbox[g, 2]) & (y >= gen_bbox[g, 1])
+                     & (y <= gen_bbox[g, 3]))
+        for f in range(gen_start[g], gen_start[g + 1]):
+            inside &= 1 - int(x * gen_a[f, 0] + y * gen_a[f, 1] - gen_b[f] > tol)
+        hit |= inside
+    return hit
 
 
-_point_hit_jit = None if numba is None else numba.njit(inline="always")(_point_hit)
+_point_hits_jit = None if numba is None else numba.njit(inline="always")(_point_hits)
+
+#: Points per block of :func:`_tail_hits` (the count is tested against its limit per block).
+_TAIL_BLOCK = 32
+
+
+def _tail_hits(m0, m1, a, b, c, lo, lim, z0, z1, xmin, xmax, ymin, ymax, boxes, gen_bbox,
+               gen_start, gen_a, gen_b, tol):  # pragma: no cover - compiled
+    """How many of the points ``(m0 + a z0[i], m1 + (b z0[i] + c z1[i]))``, ``i = lo..N-1``,
+    collide, counting up to ``lim``, and how many points were tested: exactly what a loop
+    over ``i`` that stops at the ``lim``-th hit returns.  The points are counted in blocks
+    of :data:`_TAIL_BLOCK` by the branch-free :func:`_point_hits`; only the block in which
+    the count reaches ``lim`` is gone through again one point at a time, to find the point
+    where that loop would have stopped."""
+    N = z0.shape[0]
+    cnt = 0
+    s = lo
+    while s < N:
+        e = min(s + _TAIL_BLOCK, N)
+        h = 0
+        for i in range(s, e):
+            h += _point_hits_jit(m0 + a * z0[i], m1 + (b * z0[i] + c * z1[i]), xmin, xmax,
+                                 ymin, ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol)
+        if cnt + h >= lim:
+            for i in range(s, e):
+                if _point_hits_jit(m0 + a * z0[i], m1 + (b * z0[i] + c * z1[i]), xmin, xmax,
+                                   ymin, ymax, boxes, gen_bbox, gen_start, gen_a, gen_b,
+                                   tol):
+                    cnt += 1
+                    if cnt >= lim:
+                        return cnt, i + 1 - lo
+        cnt += h
+        s = e
+    return cnt, N - lo
+
+
+_tail_hits_jit = None if numba is None else numba.njit(inline="always")(_tail_hits)
 
 
 def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, ymin, ymax,
@@ -119,28 +153,12 @@ def _mc_tail_counts(mu0, mu1, l11, l21, l22, start, limit, z0, z1, xmin, xmax, y
     or on the bounds, inside or on a box, or within ``tol`` inside every face of a convex
     obstacle."""
     S = mu0.shape[0]
-    N = z0.shape[0]
     out = np.zeros(S, dtype=np.int64)
     tested = np.zeros(S, dtype=np.int64)
     for s in range(S):
-        m0 = mu0[s]
-        m1 = mu1[s]
-        a = l11[s]
-        b = l21[s]
-        c = l22[s]
-        cnt = 0
-        lim = limit[s]
-        for i in range(start[s], N):
-            x = m0 + a * z0[i]
-            y = m1 + (b * z0[i] + c * z1[i])
-            hit = _point_hit_jit(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start,
-                                 gen_a, gen_b, tol)
-            tested[s] += 1
-            if hit:
-                cnt += 1
-                if cnt >= lim:
-                    break
-        out[s] = cnt
+        out[s], tested[s] = _tail_hits_jit(mu0[s], mu1[s], l11[s], l21[s], l22[s], start[s],
+                                           limit[s], z0, z1, xmin, xmax, ymin, ymax, boxes,
+                                           gen_bbox, gen_start, gen_a, gen_b, tol)
     return out, tested
 
 
@@ -242,18 +260,8 @@ def _mc_step(m0, m1, c00, c01, c10, c11, clr, norms, z0, z1, radius, tol4, delta
             hi = mid
     if decide and N - lo < delta * N:
         return (N - lo) / N, 0                          # the radial bound decides
-    cnt = 0
-    tested = 0
-    for i in range(lo, N):
-        x = m0 + l11 * z0[i]
-        y = m1 + (l21 * z0[i] + l22 * z1[i])
-        hit = _point_hit_jit(x, y, xmin, xmax, ymin, ymax, boxes, gen_bbox, gen_start, gen_a,
-                             gen_b, tol)
-        tested += 1
-        if hit:
-            cnt += 1
-            if cnt >= lim:
-                break
+    cnt, tested = _tail_hits_jit(m0, m1, l11, l21, l22, lo, lim, z0, z1, xmin, xmax, ymin,
+                                 ymax, boxes, gen_bbox, gen_start, gen_a, gen_b, tol)
     return cnt / N, tested
 
 
