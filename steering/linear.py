@@ -177,12 +177,33 @@ class ClosedFormLinear:
         x_b = np.zeros(model.n)
         x_b[model.position[0]] = r
         zero = np.zeros(model.n)
+        # The horizon rule's energies E_T do not depend on the weight, only the penalty
+        # w T dt does: one instance, and per weight the same sums and argmin as connect().
+        st = cls(model, R=context["R"], Q=context["Q"], time_weight=1.0, max_steps=3 * K)
+        with np.errstate(all="ignore"):
+            Z = (st._Zmap @ np.concatenate((x_b, zero))).reshape(-1, model.n)
+            E = st.dt * np.einsum("ti,ti->t", Z, Z)
+        Tf = st._Ts.astype(float)
+        invalid = ~np.isfinite(st._penalty)
+        edges: dict[int, int] = {}
 
         def steps(log_w: float) -> int:
-            st = cls(model, R=context["R"], Q=context["Q"], time_weight=10.0 ** log_w,
-                     max_steps=3 * K)
-            e = st.connect(zero, x_b)
-            return e.steps if e else 3 * K
+            if not st._any_valid:
+                return 3 * K
+            if st._Ts.size == 1:
+                i = 0
+            else:
+                penalty = 10.0 ** log_w * st.dt * Tf
+                penalty[invalid] = np.inf
+                with np.errstate(all="ignore"):
+                    J = E + penalty
+                i = int(np.argmin(J))
+                if not math.isfinite(J[i]):
+                    return 3 * K
+            if i not in edges:
+                e = st._edge_for(zero, x_b, i)
+                edges[i] = e.steps if e else 3 * K
+            return edges[i]
 
         lo, hi = -8.0, 12.0
         if steps(hi) > K or steps(lo) < K:
