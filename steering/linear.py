@@ -42,6 +42,7 @@ import numbers
 import numpy as np
 
 from bbt.base.params import Param
+from bbt.engine import kernels as _kernels
 
 from .base import Capability, ConnectFailure, Edge, SteeringError, weight_matrix
 from .gains import lqr_gain
@@ -426,6 +427,10 @@ class ClosedFormLinear:
                 f"[{self._Ts[0]}, {self._Ts[-1]}]",
             )
 
+        if self._Ts.size > 1:
+            out = self._compiled(x_a[None, :], x_b[None, :])
+            if out is not None:
+                return out[0]
         with np.errstate(all="ignore"):
             if self._Ts.size == 1:
                 i = 0
@@ -464,6 +469,9 @@ class ClosedFormLinear:
         if (XA.shape != (len(pairs), n) or XB.shape != (len(pairs), n) or self._Ts.size == 1
                 or not self._any_valid or not (np.isfinite(XA).all() and np.isfinite(XB).all())):
             return [self.connect(a, b) for a, b in pairs]
+        out = self._compiled(XA, XB)
+        if out is not None:
+            return out
         with np.errstate(all="ignore"):
             Z = (np.concatenate((XB, XA), axis=1) @ self._Zmap.T).reshape(len(pairs), -1, n)
             J = self.dt * np.einsum("pti,pti->pt", Z, Z) + self._penalty
@@ -476,6 +484,44 @@ class ClosedFormLinear:
                                               "the cost is not finite for any T"))
                 else:
                     out.append(self._edge_at(XA[p], XB[p], i))
+        return out
+
+    def _compiled(self, XA: np.ndarray, XB: np.ndarray) -> list | None:
+        """:meth:`connect_many` for the finite (k, n) starts and targets by the compiled
+        kernel (:func:`bbt.engine.kernels.closed_form_edges`: the same horizon rule and
+        edge, its sums taken in index order instead of by BLAS, so results agree with the
+        NumPy path to round-off), or None where it does not serve (no Numba, the NumPy
+        kernels selected)."""
+        res = _kernels.closed_form_edges(
+            np.ascontiguousarray(XA), np.ascontiguousarray(XB), self._Zmap, self.dt,
+            self._penalty, self._Ts, self._Umap, self._Apow, self._SV, self._offsets,
+            self._Gamma, self.m, _REACH_RTOL**2)
+        if res is None:
+            return None
+        _, steps, energy, status, miss, offs, S, C = res
+        n, m = self.n, self.m
+        steps, energy, status = steps.tolist(), energy.tolist(), status.tolist()
+        offs = offs.tolist()
+        out = []
+        c0 = 0
+        for p, T in enumerate(steps):
+            st = status[p]
+            c1 = c0 + T * m
+            if st == 0:
+                e = energy[p]
+                out.append(self._edge(T, S[offs[p]:offs[p + 1]].reshape(T + 1, n),
+                                      C[c0:c1].reshape(T, m), e,
+                                      {"horizon": T, "energy": e}))
+            elif st == 1:
+                out.append(ConnectFailure("non_finite", "the cost is not finite for any T"))
+            elif st == 2:
+                out.append(ConnectFailure("non_finite", f"non-finite result for T={T}"))
+            else:
+                out.append(ConnectFailure(
+                    "singular_gramian",
+                    f"W_T too ill-conditioned for T={T}: the controls miss x_b by "
+                    f"{math.sqrt(float(miss[p])):.3g}"))
+            c0 = c1
         return out
 
     def _edge_for(self, x_a, x_b, i: int) -> Edge | ConnectFailure:

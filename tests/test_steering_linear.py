@@ -525,6 +525,60 @@ def test_connect_many_equals_connect():
     assert not bad[0] and bad[0].reason == "non_finite" and bool(bad[1])
 
 
+def test_compiled_edges_equal_the_numpy_path():
+    """The compiled closed form (kernels.closed_form_edges: sums in index order) chooses
+    the NumPy path's horizon and gives its edge to round-off, for a stable and an unstable
+    model, random and zero-length pairs, and reports the same failures: a cost that is not
+    finite, and controls that miss the target (an ill-conditioned long horizon)."""
+    from bbt.engine import kernels
+    from bbt.plugins.models.linear import LinearModel
+
+    if not kernels.ENABLED:
+        pytest.skip("numba not available")
+    rng = np.random.default_rng(21)
+    unstable = LinearModel(A=np.array([[1.05, 0.1], [0.0, 1.02]]), B=np.array([[0.0], [0.1]]),
+                           C=np.eye(2), G=0.01 * np.eye(2), dt=0.1, name="unstable")
+    for model, tw, steps in ((double_integrator(), 10.0, 60), (unstable, 1.0, 80)):
+        st_ = ClosedFormLinear(model, time_weight=tw, max_steps=steps)
+        n = model.n
+        pairs = [(rng.normal(0, 3, n), rng.normal(0, 3, n)) for _ in range(400)]
+        pairs.append((pairs[0][0], pairs[0][0]))
+        pairs.append((np.full(n, 1e200), np.full(n, -1e200)))       # cost overflows
+        many = st_.connect_many(pairs)
+        single = [st_.connect(a, b) for a, b in pairs[:50]]
+        with kernels.use("numpy"):
+            ref = st_.connect_many(pairs)
+        for e, r in zip(many, ref, strict=True):
+            assert bool(e) == bool(r)
+            if not e:
+                assert e.reason == r.reason
+                continue
+            assert e.steps == r.steps and e.info["horizon"] == r.info["horizon"]
+            np.testing.assert_allclose(e.states, r.states, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(e.controls, r.controls, rtol=1e-10, atol=1e-10)
+            assert e.cost == pytest.approx(r.cost, rel=1e-12)
+            np.testing.assert_array_equal(e.states[0], r.states[0])
+            np.testing.assert_array_equal(e.states[-1], r.states[-1])
+        for e, one in zip(many[:50], single, strict=True):
+            assert bool(e) == bool(one)
+            if e:
+                np.testing.assert_array_equal(e.states, one.states)   # one kernel for both
+        assert not many[-1] and many[-1].reason == "non_finite"
+        assert sum(bool(e) for e in many) > 300
+    # controls that miss x_b (a corrupted state map, shared by both paths): the same failure
+    st_ = ClosedFormLinear(double_integrator(), time_weight=10.0, max_steps=60)
+    st_._Gamma *= 1.001
+    pairs = [(rng.uniform(0, 10, 4), rng.uniform(0, 10, 4)) for _ in range(20)]
+    got = st_.connect_many(pairs)
+    with kernels.use("numpy"):
+        exp = st_.connect_many(pairs)
+    for g, x in zip(got, exp, strict=True):
+        assert not g and g.reason == x.reason == "singular_gramian"
+        assert g.detail.split(" by ")[0] == x.detail.split(" by ")[0]
+        assert float(g.detail.split(" by ")[1]) == pytest.approx(
+            float(x.detail.split(" by ")[1]), rel=1e-2)
+
+
 def test_edge_builder_caches_read_only_gains_and_prices_the_edge(di):
     """ClosedFormLinear._edge, also used by ConvexLinear: K on every step, cost formula."""
     from steering.convex import ConvexLinear

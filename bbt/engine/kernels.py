@@ -1357,6 +1357,130 @@ def _warm_stamp():
     return root / f"bbt-kernels-{digest}.stamp"
 
 
+def _closed_form_edges(XA, XB, Zmap, dt, penalty, Ts, Umap, Apow, SV, sv_off, Gamma, m,
+                       rtol2):  # pragma: no cover - compiled
+    """:meth:`steering.linear.ClosedFormLinear.connect` for the pairs ``(XA[p], XB[p])``:
+    per pair the horizon index ``i`` minimising ``J_i = dt |Z_i [x_b; x_a]|^2 + penalty_i``
+    (the first minimum, a NaN taken at once, as ``np.argmin``), then with ``T = Ts[i]``
+    ``c = Umap_i (x_b - A^T x_a)``, ``u = SV_i c`` and the states ``A^k x_a + Gamma u``
+    (the blocks ``j >= k`` of ``Gamma`` are zero and skipped).  Every sum is taken in index
+    order.  Returns ``(index, T, energy, status, miss, offsets, states, controls)``:
+    ``status`` 0 for an edge, 1 for a cost that is not finite, 2 for a non-finite result,
+    3 for controls that miss ``x_b`` by ``sqrt(miss)`` (relative tolerance ``sqrt(rtol2)``);
+    the edge's states (``(T + 1) n``, with ``x_a`` and ``x_b`` written at its ends) and
+    controls (``T m``) at ``offsets[p]`` of the packed outputs (``(T + 1) n`` and ``T m``
+    per pair, also for a failure)."""
+    K, n = XA.shape
+    nT = Ts.shape[0]
+    idx = np.zeros(K, dtype=np.int64)
+    steps = np.zeros(K, dtype=np.int64)
+    energy = np.zeros(K)
+    status = np.zeros(K, dtype=np.int64)
+    miss = np.zeros(K)
+    for p in range(K):
+        best = 0.0
+        bi = 0
+        for t in range(nT):
+            acc = 0.0
+            for a in range(n):
+                r = t * n + a
+                z = 0.0
+                for b in range(n):
+                    z += Zmap[r, b] * XB[p, b]
+                for b in range(n):
+                    z += Zmap[r, n + b] * XA[p, b]
+                acc += z * z
+            J = dt * acc + penalty[t]
+            if J != J:
+                best = J
+                bi = t
+                break
+            if t == 0 or J < best:
+                best = J
+                bi = t
+        idx[p] = bi
+        steps[p] = Ts[bi]
+        if not np.isfinite(best):
+            status[p] = 1
+    offs = np.zeros(K + 1, dtype=np.int64)
+    coffs = np.zeros(K + 1, dtype=np.int64)
+    for p in range(K):
+        offs[p + 1] = offs[p] + (steps[p] + 1) * n
+        coffs[p + 1] = coffs[p] + steps[p] * m
+    states = np.zeros(offs[K])
+    controls = np.zeros(coffs[K])
+    ATx = np.zeros(n)
+    c = np.zeros(n)
+    for p in range(K):
+        if status[p] != 0:
+            continue
+        i = idx[p]
+        T = steps[p]
+        for a in range(n):
+            v = 0.0
+            for b in range(n):
+                v += Apow[T, a, b] * XA[p, b]
+            ATx[a] = v
+        e = 0.0
+        for a in range(n):
+            v = 0.0
+            for b in range(n):
+                v += Umap[i, a, b] * (XB[p, b] - ATx[b])
+            c[a] = v
+            e += v * v
+        energy[p] = e
+        u0 = coffs[p]
+        base = sv_off[i]
+        for j in range(T * m):
+            v = 0.0
+            for a in range(n):
+                v += SV[base + j, a] * c[a]
+            controls[u0 + j] = v
+        s0 = offs[p]
+        ok = np.isfinite(e)
+        for k in range(T + 1):
+            for a in range(n):
+                v = 0.0
+                for b in range(n):
+                    v += Apow[k, a, b] * XA[p, b]
+                row = k * n + a
+                for j in range(k * m):
+                    v += Gamma[row, j] * controls[u0 + j]
+                states[s0 + row] = v
+                if not np.isfinite(v):
+                    ok = False
+        if not ok:
+            status[p] = 2
+            continue
+        miss2 = 0.0
+        scale2 = 0.0
+        for a in range(n):
+            r = states[s0 + T * n + a] - XB[p, a]
+            miss2 += r * r
+            scale2 += XB[p, a] * XB[p, a] + ATx[a] * ATx[a]
+        if miss2 > rtol2 * scale2 and miss2 > 0.0:
+            status[p] = 3
+            miss[p] = miss2
+            continue
+        for a in range(n):
+            states[s0 + a] = XA[p, a]
+            states[s0 + T * n + a] = XB[p, a]
+    return idx, steps, energy, status, miss, offs, states, controls
+
+
+_closed_form_edges_jit = _njit(_closed_form_edges)
+
+
+def closed_form_edges(XA, XB, Zmap, dt, penalty, Ts, Umap, Apow, SV, sv_off, Gamma, m,
+                      rtol2):
+    """Compiled :func:`_closed_form_edges`, or None (Numba unavailable, or the NumPy
+    twins selected with :func:`use`)."""
+    if _off() or _closed_form_edges_jit is None:
+        return None
+    return _closed_form_edges_jit(XA, XB, Zmap, float(dt), penalty, Ts, Umap, Apow, SV,
+                                  sv_off, Gamma, int(m), float(rtol2))
+
+
 #: Functions that compile other modules' kernels in :func:`warm_up` (registered by those
 #: modules on import, e.g. :mod:`bbt.engine.footprint`).
 WARMERS: list = []
@@ -1397,6 +1521,10 @@ def _compile_all() -> None:
                                      np.zeros(2, np.int64), np.zeros(2, np.int64),
                                      np.zeros(6, np.int64)))
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
+    one = np.ones((1, 2))
+    _closed_form_edges_jit(one, one, np.ones((2, 4)), 1.0, np.zeros(1), np.ones(1, np.int64),
+                           np.ones((1, 2, 2)), np.ones((2, 2, 2)), np.ones((1, 2)),
+                           np.zeros(2, np.int64), np.zeros((4, 1)), 1, 1e-16)
     _segments_hit_boxes_jit(np.zeros((2, 2)), idx, idx + 2, box)
     e2 = np.eye(2)
     _riccati_gains_jit(e2[None], e2[None, :, :1], e2, e2[:1, :1], e2, np.empty((1, 1, 2)))
