@@ -461,12 +461,12 @@ def propagate_batch(
     ks = np.arange(Tmax + 1)
     within = ks[None, :] <= Ts_sorted[:, None]
     sidx = np.where(within, store.start[srow][:, None] + ks[None, :], 0)
-    noise_var = store.noise_var[sidx]
-    pos = store.pos[sidx]
-    clear = store.clear[sidx]
+    noise_var = np.take(store.noise_var, sidx)
+    pos = np.take(store.pos, sidx, axis=0)
+    clear = np.take(store.clear, sidx)
     margin = prop.margin_sigma > 0 and bool(store.has_depth[srow].all())
     if margin:
-        depth = store.depth[sidx]
+        depth = np.take(store.depth, sidx)
         out_var = store.out_var[srow][:, None, None]
     # The constant-gain fast path needs one gain for the whole batch.
     gid = store.gid[srow]
@@ -609,9 +609,16 @@ def propagate_batch(
         mask = within
         mask[:, 0] = False
         mask &= ~bad[:, None]
-        probs = np.zeros((N, Tmax + 1))
-        if mask.any():
-            probs[mask] = prop.chance_probabilities(pos[mask], pcov[mask], clear[mask])
+        # the steps in row-major order, as a boolean mask would gather them (np.take on a
+        # flat index is ~3x faster than the mask on the (N, T, ...) arrays)
+        at = np.flatnonzero(mask)
+        probs = np.zeros(N * (Tmax + 1))
+        if at.size:
+            probs[at] = prop.chance_probabilities(
+                np.take(pos.reshape(-1, pos.shape[-1]), at, axis=0),
+                np.take(pcov.reshape(-1, d * d), at, axis=0).reshape(-1, d, d),
+                np.take(clear.reshape(-1), at))
+        probs = probs.reshape(N, Tmax + 1)
         max_prob = probs.max(axis=1)
         worst_step = probs.argmax(axis=1)
         viol = (probs >= prop.chance.delta).any(axis=1)
