@@ -156,7 +156,11 @@ def test_exhaustive_informed_finds_the_same_best_cost(exhausted, seed):
         np.testing.assert_array_equal(np.array(inf.planner_obj.graph.states),
                                       np.array(bbt.planner_obj.graph.states))
         assert inf.best_cost == pytest.approx(bbt.best_cost, rel=1e-9)
-        assert inf.path.vertex_ids == bbt.path.vertex_ids
+        if inf.path.vertex_ids != bbt.path.vertex_ids:
+            # an exact tie: two plans of bitwise the same cost (seed 4: the loop
+            # 0-22-31-0 run either way round), which search orders may resolve differently
+            assert inf.best_cost == bbt.best_cost
+            assert sorted(inf.path.vertex_ids) == sorted(bbt.path.vertex_ids)
         assert inf.stats["propagations"] < bbt.stats["propagations"]
         # every node left unexpanded is provably useless: parked with f >= c_best
         pl = inf.planner_obj
