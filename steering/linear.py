@@ -42,7 +42,7 @@ import numbers
 import numpy as np
 
 from bbt.base.params import Param
-from bbt.engine import kernels as _kernels
+from bbt.engine.kernels import closed_form_edges
 
 from .base import Capability, ConnectFailure, Edge, SteeringError, weight_matrix
 from .gains import lqr_gain
@@ -492,7 +492,7 @@ class ClosedFormLinear:
         edge, its sums taken in index order instead of by BLAS, so results agree with the
         NumPy path to round-off), or None where it does not serve (no Numba, the NumPy
         kernels selected)."""
-        res = _kernels.closed_form_edges(
+        res = closed_form_edges(
             np.ascontiguousarray(XA), np.ascontiguousarray(XB), self._Zmap, self.dt,
             self._penalty, self._Ts, self._Umap, self._Apow, self._SV, self._offsets,
             self._Gamma, self.m, _REACH_RTOL**2)
