@@ -30,7 +30,10 @@ controls to rounding.
 Everything that does not depend on ``x_a, x_b`` (matrix powers, ``Gamma``, the SVD
 factors of every ``C_T``) is computed once in ``__init__``, so choosing the horizon is a
 single vectorised evaluation over every candidate ``T`` and ``connect`` costs a handful of
-matrix-vector products.  Memory is ``O(max_steps^2 n m)`` floats (about 1 MB for the
+matrix-vector products.  With Numba, ``connect`` and ``connect_many`` run the horizon search
+and the edge in one compiled call (:func:`bbt.engine.kernels.closed_form_edges`, which also
+skips the zero blocks of ``Gamma``); its sums run in index order where BLAS blocks them, so
+the two paths agree to rounding (``kernels.use("numpy")`` selects the BLAS one).  Memory is ``O(max_steps^2 n m)`` floats (about 1 MB for the
 double integrator with 100 steps).
 """
 
