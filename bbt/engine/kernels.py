@@ -1421,6 +1421,11 @@ def _near_boxes3(bbox, c, r, out):  # pragma: no cover - compiled
 _near_boxes3_jit = None if numba is None else numba.njit(inline="always")(_near_boxes3)
 
 
+#: Points per block of :func:`_mc_tail_counts3` (the count is tested against its limit per
+#: block).
+_TAIL_BLOCK3 = 64
+
+
 def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, gen_start,
                      gen_a, gen_b, tol):  # pragma: no cover - compiled
     """The 3-D twin of :func:`_mc_tail_counts`: per step ``s``, how many of the norm-sorted
@@ -1428,7 +1433,16 @@ def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, ge
     ``lo``/``hi``, in a box of ``boxes`` (B, 6), or in a convex polyhedron of the stacked
     faces ``gen_a``/``gen_b``), counting up to ``limit[s]``; and the points tested.  Only
     the obstacles whose bounding box meets the cube ``mu[s] +- reach[s]`` are tested (every
-    sample lies in it)."""
+    sample lies in it).
+
+    The points are tested in blocks of :data:`_TAIL_BLOCK3`: a block's points are
+    computed into arrays, then each test runs over the block's points without branches
+    (the comparisons combined with ``&`` and ``|``, with the same floating-point
+    expressions and NaN compares as a per-point test), which leaves the loops free of
+    data-dependent jumps.  The count is tested against the limit per block; in the block
+    where it reaches the limit, the flags are read one point at a time to find the point
+    where a loop that stops at the ``limit``-th hit would have stopped, so the counts and
+    the points tested are exactly that loop's."""
     S = mu.shape[0]
     N = zs.shape[0]
     hits = np.zeros(S, dtype=np.int64)
@@ -1437,49 +1451,80 @@ def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, ge
     ng = gen_bbox.shape[0]
     near_b = np.empty(nb, dtype=np.int64)
     near_g = np.empty(ng, dtype=np.int64)
-    p = np.empty(3)
+    zT = np.empty((3, N))                   # the samples by coordinate, read contiguously
+    for i in range(N):
+        zT[0, i] = zs[i, 0]
+        zT[1, i] = zs[i, 1]
+        zT[2, i] = zs[i, 2]
+    P0 = np.empty(_TAIL_BLOCK3)             # a block's points
+    P1 = np.empty(_TAIL_BLOCK3)
+    P2 = np.empty(_TAIL_BLOCK3)
+    H = np.empty(_TAIL_BLOCK3, dtype=np.uint8)      # and whether they collide
+    inside = np.empty(_TAIL_BLOCK3, dtype=np.uint8)
     for s in range(S):
         r = reach[s]
         kb = _near_boxes3_jit(boxes, mu[s], r, near_b)
         kg = _near_boxes3_jit(gen_bbox, mu[s], r, near_g)
-        h = 0
-        t = 0
-        for i in range(start[s], N):
-            t += 1
-            for a in range(3):
-                p[a] = mu[s, a] + ((L[s, a, 0] * zs[i, 0] + L[s, a, 1] * zs[i, 1])
-                                   + L[s, a, 2] * zs[i, 2])
-            hit = False
-            for a in range(3):
-                if not (p[a] > lo[a] and p[a] < hi[a]):
-                    hit = True
-            if not hit:
-                for q in range(kb):
-                    j = near_b[q]
-                    inside = True
-                    for a in range(3):
-                        if p[a] < boxes[j, a] or p[a] > boxes[j, 3 + a]:
-                            inside = False
-                    if inside:
-                        hit = True
-                        break
-            if not hit:
-                for q in range(kg):
-                    j = near_g[q]
-                    inside = True
-                    for f in range(gen_start[j], gen_start[j + 1]):
-                        v = (gen_a[f, 0] * p[0] + gen_a[f, 1] * p[1]) + gen_a[f, 2] * p[2]
-                        if v - gen_b[f] > tol:
-                            inside = False
+        m0, m1, m2 = mu[s, 0], mu[s, 1], mu[s, 2]
+        a00, a01, a02 = L[s, 0, 0], L[s, 0, 1], L[s, 0, 2]
+        a10, a11, a12 = L[s, 1, 0], L[s, 1, 1], L[s, 1, 2]
+        a20, a21, a22 = L[s, 2, 0], L[s, 2, 1], L[s, 2, 2]
+        l0, l1, l2 = lo[0], lo[1], lo[2]
+        u0, u1, u2 = hi[0], hi[1], hi[2]
+        lim = limit[s]
+        st = start[s]
+        cnt = 0
+        t = N - st if N > st else 0
+        i0 = st
+        while i0 < N:
+            n = min(_TAIL_BLOCK3, N - i0)
+            for k in range(n):
+                z0, z1, z2 = zT[0, i0 + k], zT[1, i0 + k], zT[2, i0 + k]
+                x = m0 + ((a00 * z0 + a01 * z1) + a02 * z2)
+                y = m1 + ((a10 * z0 + a11 * z1) + a12 * z2)
+                w = m2 + ((a20 * z0 + a21 * z1) + a22 * z2)
+                P0[k] = x
+                P1[k] = y
+                P2[k] = w
+                # not strictly inside the bounds (NaN: outside)
+                H[k] = 1 - int((x > l0) & (x < u0) & (y > l1) & (y < u1) & (w > l2)
+                               & (w < u2))
+            for q in range(kb):
+                j = near_b[q]
+                b0, b1, b2 = boxes[j, 0], boxes[j, 1], boxes[j, 2]
+                b3, b4, b5 = boxes[j, 3], boxes[j, 4], boxes[j, 5]
+                for k in range(n):        # in the closed box (not below or above a side)
+                    H[k] |= 1 - int((P0[k] < b0) | (P0[k] > b3) | (P1[k] < b1)
+                                    | (P1[k] > b4) | (P2[k] < b2) | (P2[k] > b5))
+            for q in range(kg):
+                j = near_g[q]
+                for k in range(n):
+                    inside[k] = 1
+                for f in range(gen_start[j], gen_start[j + 1]):
+                    c0, c1, c2, cb = gen_a[f, 0], gen_a[f, 1], gen_a[f, 2], gen_b[f]
+                    for k in range(n):    # no face value above tol
+                        v = (c0 * P0[k] + c1 * P1[k]) + c2 * P2[k]
+                        inside[k] &= 1 - int(v - cb > tol)
+                for k in range(n):
+                    H[k] |= inside[k]
+            h = 0
+            for k in range(n):
+                h += H[k]
+            if cnt + h >= lim:
+                stop = -1
+                for k in range(n):
+                    if H[k]:
+                        cnt += 1
+                        if cnt >= lim:
+                            stop = k
                             break
-                    if inside:
-                        hit = True
-                        break
-            if hit:
-                h += 1
-                if h >= limit[s]:
+                if stop >= 0:
+                    t = i0 + stop + 1 - st
                     break
-        hits[s] = h
+            else:
+                cnt += h
+            i0 += n
+        hits[s] = cnt
         tested[s] = t
     return hits, tested
 
