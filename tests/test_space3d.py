@@ -189,6 +189,55 @@ def test_monte_carlo_compiled_and_numpy_agree_and_skip_is_exact():
                                                    clr))
 
 
+@pytest.mark.skipif(not kernels.ENABLED, reason="numba not available")
+def test_compiled_tail_counts_are_a_loop_that_stops_at_the_limit():
+    """kernels.mc_tail_counts3 (blocks of points, branch-free tests) against a per-point
+    loop over env.in_collision that stops at the limit-th hit: the same hit counts and the
+    same points tested, with points on the bounds, on box faces, edges and corners and at
+    polyhedron vertices (closed sets), tails of every length and limits reached anywhere."""
+    env = _env()
+    rng = np.random.default_rng(11)
+    on = np.array([[0.0, 3.0, 2.0], [10.0, 3.0, 2.0], [2.0, 8.0, 2.0], [2.0, 3.0, 0.0],
+                   [4.5, 3.0, 0.7], [5.0, 3.0, 1.4], [4.5, 0.0, 0.0], [5.0, 8.0, 1.4],
+                   [4.5, 8.0, 1.4], [6.0, 2.0, 1.0], [7.0, 3.0, 3.0], [7.0, 4.0, 1.0]])
+    near = on + rng.choice([-1e-9, 1e-9], on.shape)        # just off them, either side
+    pts = np.concatenate([np.repeat(on, 8, 0), near,
+                          rng.uniform([-0.5, -0.5, -0.5], [10.5, 8.5, 4.5], (250, 3))])
+    zs = np.ascontiguousarray(pts[rng.permutation(len(pts))])
+    N = zs.shape[0]
+    assert N % 64 and N > 4 * 64
+    S = 60
+    L = rng.normal(size=(S, 3, 3)) * rng.choice([0.0, 0.05, 0.3, 1.0], (S, 1, 1))
+    L[:10] = np.eye(3)                     # mu = 0, L = I: the points are the draws exactly
+    mu = rng.uniform([1.0, 1.0, 0.5], [9.0, 7.0, 3.5], (S, 3))
+    mu[:10] = 0.0
+    start = rng.integers(0, N + 1, S)
+    start[:3] = 0, N, N - 1
+    limit = rng.choice([1, 2, 5, 20, 60, N + 1], S)
+    limit[:6] = 1, 3, 7, 40, 100, N + 1
+    acc = L[:, None, :, 0] * zs[None, :, 0, None]          # L z in the kernel's order
+    for j in (1, 2):
+        acc = acc + L[:, None, :, j] * zs[None, :, j, None]
+    P = mu[:, None, :] + acc
+    reach = np.abs(acc).max(axis=(1, 2)) * (1.0 + 1e-9) + 1e-9
+    hit = env.in_collision(P)
+    want_hits, want_tested = np.zeros(S, np.int64), np.zeros(S, np.int64)
+    for s in range(S):
+        for i in range(start[s], N):
+            want_tested[s] += 1
+            if hit[s, i]:
+                want_hits[s] += 1
+                if want_hits[s] >= limit[s]:
+                    break
+    hits, tested = kernels.mc_tail_counts3(env, mu, L, reach, start, limit, zs)
+    np.testing.assert_array_equal(hits, want_hits)
+    np.testing.assert_array_equal(tested, want_tested)
+    assert env.in_collision(on).all() and hit[:10].sum(1).min() >= 8 * len(on)
+    stopped = want_hits >= limit
+    assert stopped.sum() > 10 and (~stopped & (start < N)).sum() > 10
+    assert len(set((want_tested[stopped] % 64).tolist())) > 5
+
+
 def test_nearest_neighbours_3d_against_brute_force():
     rng = np.random.default_rng(6)
     X = rng.uniform(0, 10, (500, 6))
