@@ -356,31 +356,130 @@ def _poses_hit(P, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start, face_a, 
     return out
 
 
+#: Draws per block of :func:`_mc_counts` (the count is tested against its limit per block).
+_MC_BLOCK = 64
+
+
 def _mc_counts(mu, L, start, limit, z, bx, by, xmin, xmax, ymin, ymax, obs_bbox, face_start,
                face_a, face_b, vert_start, verts, fnx, fny, foff, tol):  # pragma: no cover
     """Per step: how many draws ``mu + L z[i]``, ``i >= start``, place the footprint in
-    collision, counting up to ``limit``; and how many were tested."""
+    collision, counting up to ``limit``; and how many were tested.
+
+    The tests of :func:`_pose_hit`, a block of :data:`_MC_BLOCK` draws at a time: the poses
+    and placed vertices into arrays, then the bounds, each obstacle's bounding box and its
+    separating-axis gap over the block's draws, without branches or early exits (the same
+    expressions in the same order; an early exit only skips terms of a running maximum that
+    is already above the tolerance, so each draw's test is unchanged), with the gaps of an
+    obstacle computed only when its box meets a placement of the block.  The count is
+    tested against the limit per block; in the block where it reaches the limit the flags
+    are read one draw at a time, so the counts and the draws tested are exactly those of a
+    loop that stops at the ``limit``-th hit.  The cosines and sines are taken in a loop
+    with an inner loop (the placement), which the compiler does not vectorise, so they are
+    the scalar functions' values, as everywhere else."""
     S = mu.shape[0]
     N = z.shape[0]
+    nv = bx.shape[0]
     hits = np.zeros(S, dtype=np.int64)
     tested = np.zeros(S, dtype=np.int64)
-    vx = np.empty(bx.shape[0])
-    vy = np.empty(bx.shape[0])
+    px = np.empty(_MC_BLOCK)                # a block's poses: position, cos and sin
+    py = np.empty(_MC_BLOCK)
+    cs = np.empty(_MC_BLOCK)
+    sn = np.empty(_MC_BLOCK)
+    vx = np.empty((nv, _MC_BLOCK))          # their placed vertices
+    vy = np.empty((nv, _MC_BLOCK))
+    lo_x = np.empty(_MC_BLOCK)              # and the vertices' bounding boxes
+    hi_x = np.empty(_MC_BLOCK)
+    lo_y = np.empty(_MC_BLOCK)
+    hi_y = np.empty(_MC_BLOCK)
+    gap = np.empty(_MC_BLOCK)
+    near = np.empty(_MC_BLOCK, dtype=np.uint8)
+    hit = np.empty(_MC_BLOCK, dtype=np.uint8)
     for s in range(S):
         cnt = 0
-        for i in range(start[s], N):
-            z0, z1, z2 = z[i, 0], z[i, 1], z[i, 2]
-            p0 = mu[s, 0] + (L[s, 0, 0] * z0 + L[s, 0, 1] * z1 + L[s, 0, 2] * z2)
-            p1 = mu[s, 1] + (L[s, 1, 0] * z0 + L[s, 1, 1] * z1 + L[s, 1, 2] * z2)
-            p2 = mu[s, 2] + (L[s, 2, 0] * z0 + L[s, 2, 1] * z1 + L[s, 2, 2] * z2)
-            tested[s] += 1
-            if _pose_hit_jit(p0, p1, p2, bx, by, vx, vy, xmin, xmax, ymin, ymax,
-                             obs_bbox, face_start, face_a, face_b, vert_start, verts, fnx,
-                             fny, foff, tol):
-                cnt += 1
-                if cnt >= limit[s]:
+        lim = limit[s]
+        st = start[s]
+        t = N - st if N > st else 0
+        i0 = st
+        while i0 < N:
+            n = min(_MC_BLOCK, N - i0)
+            for k in range(n):
+                z0, z1, z2 = z[i0 + k, 0], z[i0 + k, 1], z[i0 + k, 2]
+                p0 = mu[s, 0] + (L[s, 0, 0] * z0 + L[s, 0, 1] * z1 + L[s, 0, 2] * z2)
+                p1 = mu[s, 1] + (L[s, 1, 0] * z0 + L[s, 1, 1] * z1 + L[s, 1, 2] * z2)
+                p2 = mu[s, 2] + (L[s, 2, 0] * z0 + L[s, 2, 1] * z1 + L[s, 2, 2] * z2)
+                c = np.cos(p2)
+                si = np.sin(p2)
+                px[k] = p0
+                py[k] = p1
+                cs[k] = c
+                sn[k] = si
+                for j in range(nv):                     # _place
+                    vx[j, k] = p0 + c * bx[j] - si * by[j]
+                    vy[j, k] = p1 + si * bx[j] + c * by[j]
+            for k in range(n):
+                lo_x[k] = np.inf
+                hi_x[k] = -np.inf
+                lo_y[k] = np.inf
+                hi_y[k] = -np.inf
+                hit[k] = 0
+            for j in range(nv):
+                for k in range(n):      # a vertex not strictly inside the bounds: a hit
+                    x = vx[j, k]
+                    y = vy[j, k]
+                    hit[k] |= 1 - int((x > xmin) & (x < xmax) & (y > ymin) & (y < ymax))
+                    lo_x[k] = min(lo_x[k], x)
+                    hi_x[k] = max(hi_x[k], x)
+                    lo_y[k] = min(lo_y[k], y)
+                    hi_y[k] = max(hi_y[k], y)
+            for o in range(obs_bbox.shape[0]):
+                ox0, oy0, ox1, oy1 = obs_bbox[o, 0], obs_bbox[o, 1], obs_bbox[o, 2], obs_bbox[o, 3]
+                any_near = 0
+                for k in range(n):      # inside the bounds, and the boxes meet
+                    near[k] = (1 - hit[k]) * (1 - int((lo_x[k] > ox1) | (hi_x[k] < ox0)
+                                                      | (lo_y[k] > oy1) | (hi_y[k] < oy0)))
+                    any_near |= near[k]
+                if any_near == 0:
+                    continue
+                for k in range(n):      # _sat_gap without its early exits
+                    gap[k] = -np.inf
+                for f in range(face_start[o], face_start[o + 1]):
+                    fa0, fa1, fb = face_a[f, 0], face_a[f, 1], face_b[f]
+                    for k in range(n):
+                        m = np.inf
+                        for j in range(nv):
+                            m = min(m, vx[j, k] * fa0 + vy[j, k] * fa1)
+                        gap[k] = max(gap[k], m - fb)
+                for e in range(fnx.shape[0]):
+                    ex, ey, eo = fnx[e], fny[e], foff[e]
+                    for k in range(n):
+                        nx = cs[k] * ex - sn[k] * ey
+                        ny = sn[k] * ex + cs[k] * ey
+                        off = eo + nx * px[k] + ny * py[k]
+                        m = np.inf
+                        for w in range(vert_start[o], vert_start[o + 1]):
+                            m = min(m, nx * verts[w, 0] + ny * verts[w, 1])
+                        gap[k] = max(gap[k], m - off)
+                for k in range(n):      # not separated by more than tol: a hit
+                    hit[k] |= near[k] & (1 - int(gap[k] > tol))
+            h = 0
+            for k in range(n):
+                h += hit[k]
+            if cnt + h >= lim:
+                stop = -1
+                for k in range(n):
+                    if hit[k]:
+                        cnt += 1
+                        if cnt >= lim:
+                            stop = k
+                            break
+                if stop >= 0:
+                    t = i0 + stop + 1 - st
                     break
+            else:
+                cnt += h
+            i0 += n
         hits[s] = cnt
+        tested[s] = t
     return hits, tested
 
 
