@@ -21,6 +21,7 @@ from bbt.engine.footprint import (
     FootprintEnvironment,
     collision_coords,
     footprints_collide,
+    mc_counts,
     pose_clearances,
 )
 from bbt.engine.propagation import propagate_batch
@@ -72,6 +73,53 @@ def test_touching_counts_and_non_finite_poses_collide():
                       [5.0, 3.0, math.pi / 2],    # rotated: its front on the box's bottom
                       [np.nan, 5.0, 0.0]])
     assert footprints_collide(ws, fp, poses).tolist() == [True, False, True, True, True]
+
+
+@pytest.mark.skipif(not kernels.ENABLED, reason="numba not available")
+@pytest.mark.parametrize("verts", [RECT, KITE])
+def test_compiled_mc_counts_are_a_loop_that_stops_at_the_limit(verts):
+    """mc_counts (blocks of draws, branch-free separating-axis tests) against a loop over
+    footprints_collide, draw by draw, that stops at the limit-th hit: the same hit counts and
+    the same draws tested, with touching placements, draws off the map, tails of every
+    length and limits reached anywhere."""
+    ws = Environment([[0, 10], [0, 10]], [box(4, 4, 6, 6), TRI])
+    fp = Footprint(verts, 2)
+    rng = np.random.default_rng(len(verts))
+    N, S = 300, 50
+    z = rng.normal(size=(N, 3))
+    z = np.ascontiguousarray(z[np.argsort(np.linalg.norm(z, axis=1))])
+    mu = np.column_stack([rng.uniform(0.5, 9.5, (S, 2)), rng.uniform(-3, 3, S)])
+    L = np.linalg.cholesky(np.eye(3) * rng.choice([0.01, 0.1, 0.5], (S, 1, 1)))
+    L[:4] = 0.0                                             # every draw is the mean:
+    mu[:4] = [[3.0, 5.0, 0.0], [5.0, 3.0, math.pi / 2], [1.0, 5.0, 0.0], [3.0 - 1e-6, 5.0, 0.0]]
+    start = rng.integers(0, N + 1, S)
+    start[:6] = 0
+    start[6:8] = N, N - 1
+    limit = rng.choice([1, 2, 5, 20, N + 1], S)
+    limit[:4] = 3, 100, N + 1, 1
+    P = mu[:, None, :] + (L[:, None, :, 0] * z[None, :, 0, None]
+                          + L[:, None, :, 1] * z[None, :, 1, None]
+                          + L[:, None, :, 2] * z[None, :, 2, None])
+    hit = footprints_collide(ws, fp, P.reshape(-1, 3)).reshape(S, N)
+    with kernels.use("numpy"):
+        np.testing.assert_array_equal(footprints_collide(ws, fp, P.reshape(-1, 3)),
+                                      hit.ravel())
+    want_hits, want_tested = np.zeros(S, np.int64), np.zeros(S, np.int64)
+    for s in range(S):
+        for i in range(start[s], N):
+            want_tested[s] += 1
+            if hit[s, i]:
+                want_hits[s] += 1
+                if want_hits[s] >= limit[s]:
+                    break
+    hits, tested = mc_counts(ws, fp, mu, L, start, limit, z)
+    np.testing.assert_array_equal(hits, want_hits)
+    np.testing.assert_array_equal(tested, want_tested)
+    if verts is RECT:
+        assert hit[:4].all(axis=1).tolist() == [True, True, True, False]
+    stopped = want_hits >= limit
+    assert stopped.sum() > 8 and (~stopped & (want_hits > 0)).sum() > 3
+    assert len(set((want_tested[stopped] % 64).tolist())) > 4
 
 
 def _random_poses_and_distances(ws: Environment, fp: Footprint, seed: int):
