@@ -33,8 +33,8 @@ single vectorised evaluation over every candidate ``T`` and ``connect`` costs a 
 matrix-vector products.  With Numba, ``connect`` and ``connect_many`` run the horizon search
 and the edge in one compiled call (:func:`bbt.engine.kernels.closed_form_edges`, which also
 skips the zero blocks of ``Gamma``); its sums run in index order where BLAS blocks them, so
-the two paths agree to rounding (``kernels.use("numpy")`` selects the BLAS one).  Memory is ``O(max_steps^2 n m)`` floats (about 1 MB for the
-double integrator with 100 steps).
+the two paths agree to rounding (``kernels.use("numpy")`` selects the BLAS one).  Memory is
+``O(max_steps^2 n m)`` floats (about 1 MB for the double integrator with 100 steps).
 """
 
 from __future__ import annotations
