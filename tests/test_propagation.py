@@ -692,3 +692,31 @@ def test_make_edge_data_is_the_dataclass():
         make_edge_data(**kw, bogus=1)
     with pytest.raises(TypeError):
         make_edge_data(T=2)
+
+
+def test_pair_reduce_equals_the_dense_reduction():
+    """kernels.pair_reduce (per-pair max, first argmax and violation of step probabilities
+    given at flat indices) equals probs.max/argmax/any on the dense (N, width) array of
+    zeros they are scattered into: ties, all-zero rows, rows without steps, values at the
+    limit."""
+    from bbt.engine import kernels
+
+    if not kernels.ENABLED:
+        pytest.skip("numba not available")
+    rng = np.random.default_rng(3)
+    for N, width in ((1, 1), (7, 5), (200, 41)):
+        mask = rng.random((N, width)) < 0.6
+        mask[:, 0] = False
+        mask[::4] = False
+        at = np.flatnonzero(mask)
+        vals = rng.choice([0.0, 0.01, 0.02, 0.05, 0.3], size=at.size)
+        probs = np.zeros(N * width)
+        probs[at] = vals
+        probs = probs.reshape(N, width)
+        best, worst, viol = kernels.pair_reduce(at, vals, width, N, 0.02)
+        np.testing.assert_array_equal(best, probs.max(axis=1))
+        np.testing.assert_array_equal(worst, probs.argmax(axis=1))
+        np.testing.assert_array_equal(viol, (probs >= 0.02).any(axis=1))
+    assert kernels.pair_reduce(at, np.where(vals > 0.1, np.nan, vals), width, N, 0.02) is None
+    with kernels.use("numpy"):
+        assert kernels.pair_reduce(at, vals, width, N, 0.02) is None

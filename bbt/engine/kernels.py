@@ -1357,6 +1357,37 @@ def _warm_stamp():
     return root / f"bbt-kernels-{digest}.stamp"
 
 
+def _pair_reduce(at, vals, width, N, delta):  # pragma: no cover - compiled
+    """Per pair ``i`` of a batch whose step probabilities ``vals`` sit at the flat indices
+    ``at`` (increasing) of an ``(N, width)`` array of zeros: ``probs.max(1)``,
+    ``probs.argmax(1)`` and ``(probs >= delta).any(1)`` of that array, without building
+    it."""
+    best = np.zeros(N)
+    worst = np.zeros(N, dtype=np.int64)
+    viol = np.zeros(N, dtype=np.bool_)
+    for j in range(at.shape[0]):
+        r = at[j] // width
+        p = vals[j]
+        if p > best[r]:
+            best[r] = p
+            worst[r] = at[j] - r * width
+        if p >= delta:
+            viol[r] = True
+    return best, worst, viol
+
+
+_pair_reduce_jit = _njit(_pair_reduce)
+
+
+def pair_reduce(at, vals, width, N, delta):
+    """Compiled :func:`_pair_reduce`, or None (no Numba, the NumPy twins selected, or a NaN
+    among ``vals``, where ``max`` and ``argmax`` would take it)."""
+    if _off() or _pair_reduce_jit is None or np.isnan(vals).any():
+        return None
+    return _pair_reduce_jit(np.asarray(at, dtype=np.int64), np.asarray(vals, dtype=float),
+                            int(width), int(N), float(delta))
+
+
 def _closed_form_edges(XA, XB, Zmap, dt, penalty, Ts, Umap, Apow, SV, sv_off, Gamma, m,
                        rtol2):  # pragma: no cover - compiled
     """:meth:`steering.linear.ClosedFormLinear.connect` for the pairs ``(XA[p], XB[p])``:
@@ -1521,6 +1552,7 @@ def _compile_all() -> None:
                                      np.zeros(2, np.int64), np.zeros(2, np.int64),
                                      np.zeros(6, np.int64)))
     _box_clearance_jit(z + 0.5, z + 0.5, 0.0, 2.0, 0.0, 2.0, box)
+    _pair_reduce_jit(np.zeros(1, np.int64), z, 1, 1, 0.5)
     one = np.ones((1, 2))
     _closed_form_edges_jit(one, one, np.ones((2, 4)), 1.0, np.zeros(1), np.ones(1, np.int64),
                            np.ones((1, 2, 2)), np.ones((2, 2, 2)), np.ones((1, 2)),

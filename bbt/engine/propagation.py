@@ -612,16 +612,22 @@ def propagate_batch(
         # the steps in row-major order, as a boolean mask would gather them (np.take on a
         # flat index is ~3x faster than the mask on the (N, T, ...) arrays)
         at = np.flatnonzero(mask)
-        probs = np.zeros(N * (Tmax + 1))
+        vals = np.zeros(0)
         if at.size:
-            probs[at] = prop.chance_probabilities(
+            vals = prop.chance_probabilities(
                 np.take(pos.reshape(-1, pos.shape[-1]), at, axis=0),
                 np.take(pcov.reshape(-1, d * d), at, axis=0).reshape(-1, d, d),
                 np.take(clear.reshape(-1), at))
-        probs = probs.reshape(N, Tmax + 1)
-        max_prob = probs.max(axis=1)
-        worst_step = probs.argmax(axis=1)
-        viol = (probs >= prop.chance.delta).any(axis=1)
+        reduced = _kernels.pair_reduce(at, vals, Tmax + 1, N, prop.chance.delta)
+        if reduced is not None:
+            max_prob, worst_step, viol = reduced
+        else:
+            probs = np.zeros(N * (Tmax + 1))
+            probs[at] = vals
+            probs = probs.reshape(N, Tmax + 1)
+            max_prob = probs.max(axis=1)
+            worst_step = probs.argmax(axis=1)
+            viol = (probs >= prop.chance.delta).any(axis=1)
     reason = np.where(bad, NON_FINITE, np.where(viol, CHANCE, OK))
 
     inv = np.empty(N, dtype=int)
