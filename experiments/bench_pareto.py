@@ -15,6 +15,7 @@ all-pairs test, on the exact partial order (``epsilon = epsilon_rel = 0``), env1
    the relative order (``epsilon_rel = 4e-3``) for reference.
 
     OPENBLAS_NUM_THREADS=1 python experiments/bench_pareto.py [--record 20] [--limit 120]
+    OPENBLAS_NUM_THREADS=1 python experiments/bench_pareto.py --end-to-end-only --limit 120
 """
 
 from __future__ import annotations
@@ -131,15 +132,16 @@ def report_replay(rows, plain, indexed) -> None:
           f"{c[5]} candidates dominated")
 
 
-def end_to_end(limit: float) -> None:
+def end_to_end(limit: float, exact_indexed_only: bool = False) -> None:
     from bbt.api import plan
     from bbt.engine import instrument as I
 
-    for label, over, flag in (("exact, indexed", EXACT, True), ("exact, plain", EXACT, False),
-                              ("relative 4e-3, indexed", ["planner.epsilon=0.0",
-                                                          "planner.epsilon_rel=0.004"], True),
-                              ("relative 4e-3, plain", ["planner.epsilon=0.0",
-                                                        "planner.epsilon_rel=0.004"], False)):
+    runs = (("exact, indexed", EXACT, True), ("exact, plain", EXACT, False),
+            ("relative 4e-3, indexed", ["planner.epsilon=0.0", "planner.epsilon_rel=0.004"],
+             True),
+            ("relative 4e-3, plain", ["planner.epsilon=0.0", "planner.epsilon_rel=0.004"],
+             False))
+    for label, over, flag in runs[:1] if exact_indexed_only else runs:
         problem, method = _load(over)
         prof = I.Profile()
         t0 = time.perf_counter()
@@ -164,12 +166,17 @@ def main(argv=None) -> int:
     ap.add_argument("--record", type=float, default=20.0, help="seconds of run to record")
     ap.add_argument("--limit", type=float, default=120.0, help="end-to-end wall limit (s)")
     ap.add_argument("--skip-end-to-end", action="store_true")
+    ap.add_argument("--end-to-end-only", action="store_true",
+                    help="only the exact-order indexed end-to-end run (no replay)")
     args = ap.parse_args(argv)
     from bbt.engine import kernels
 
     if not kernels.ENABLED:
         print("the index needs numba")
         return 1
+    if args.end_to_end_only:
+        end_to_end(args.limit, exact_indexed_only=True)
+        return 0
     root, calls, _ = record(args.record)
     rows, plain, indexed = replay(root, calls)
     report_replay(rows, plain, indexed)

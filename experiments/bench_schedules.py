@@ -1,0 +1,76 @@
+"""Propagations to the first solution under different BBT batch schedules, against RRBT.
+
+Each case is ``planner[,key=value...]`` (planner parameters, e.g. ``bbt,batch_size=5,
+rounds_per_batch=1000``; 1000 rounds means a batch is searched exhaustively before the
+next); every case runs the default variant of ``experiments/tails.py`` (bridge sampling,
+parking) on env1 and env2 and prints, over the seeds, the median and p90 of the
+propagations to the first solution, the median number of samples drawn by then and the
+median time::
+
+    OPENBLAS_NUM_THREADS=1 python experiments/bench_schedules.py --seeds 10 \\
+        --cases "rrbt;bbt;bbt,rounds_per_batch=1000;bbt,batch_size=5;informed"
+
+Propagation and sample counts are deterministic; the times depend on the machine's load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_CASES = ("rrbt;bbt;bbt,rounds_per_batch=1000;bbt,batch_size=5;"
+                 "bbt,batch_size=5,rounds_per_batch=1000;bbt,batch_size=10,rounds_per_batch=8;"
+                 "informed")
+
+
+def _value(v: str):
+    if v in ("true", "false"):
+        return v == "true"
+    try:
+        return int(v)
+    except ValueError:
+        return float(v)
+
+
+def main(argv=None) -> int:
+    from bbt.api import plan
+    from bbt.apps.config import load_problem
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--cases", default=DEFAULT_CASES)
+    ap.add_argument("--time-limit", type=float, default=30.0)
+    args = ap.parse_args(argv)
+    for name in ("double_integrator_env1", "double_integrator_env2"):
+        problem, method = load_problem(HERE / f"{name}.toml")
+        for case in args.cases.split(";"):
+            planner, *items = case.split(",")
+            params = {"bridge": None, "bridge_std": None}
+            if planner != "rrbt":
+                params["park"] = True
+            params.update({k: _value(v) for k, v in (it.split("=") for it in items)})
+            m = method.with_planner_params(**params)
+            props, samples, times = [], [], []
+            for seed in range(args.seeds):
+                r = plan(problem, m, planner=planner, seed=seed, stop="first",
+                         time_limit=args.time_limit)
+                solved = r.first_solution_time_s is not None
+                props.append(r.first_solution_propagations if solved else np.inf)
+                samples.append(r.stats.get("samples"))
+                times.append(r.first_solution_time_s if solved else np.inf)
+            print(f"{name:24s} {case:42s} propagations median {np.median(props):8.0f} "
+                  f"p90 {np.percentile(props, 90):8.0f} | samples median "
+                  f"{np.median(samples):6.1f} | time median {np.median(times):.3f} s",
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
