@@ -443,7 +443,9 @@ def test_pair_decisions_equal_the_gathered_step_probabilities():
     ``probabilities(decide=True)`` gives on the gathered steps 1..T -- compiled tail counts
     and NumPy path alike -- on steps that are skipped, decided by the radial bound, inside
     obstacles, singular or degenerate, with boxes, a convex polygon and the bounds; it
-    skips the skipped pairs and declines (None) when a mean or covariance is not finite."""
+    skips the skipped pairs, tests fewer points (none after a pair's first violating
+    step) and declines (None) when a mean or covariance is not finite, also after a
+    violation."""
     from bbt.engine import kernels as _kernels
 
     env = Environment([[0.0, 10.0], [0.0, 10.0]],
@@ -473,10 +475,18 @@ def test_pair_decisions_equal_the_gathered_step_probabilities():
         np.testing.assert_array_equal(worst, probs.argmax(axis=1))
         np.testing.assert_array_equal(viol, (probs >= 0.05).any(axis=1))
         if backend == "numba":
-            assert mc.points_tested == ref.points_tested > 0
+            # the fused pass skips the steps of a pair after its first violating step
+            assert 0 < mc.points_tested < ref.points_tested
     assert ((probs > 0) & (probs < 0.05)).any() and (probs >= 0.05).any()
     assert viol.any() and not viol.all() and (best[skip] == 0).all()
     bad = cov.copy()
     i = int(np.flatnonzero(~skip & (T > 0))[0])
     bad[i, T[i], 0, 0] = np.nan
+    assert mc.pair_decisions(T, skip, pos, bad, clr) is None
+    # a non-finite step after a pair's first violation is still seen
+    early = [j for j in np.flatnonzero(viol).tolist()
+             if np.flatnonzero(probs[j] >= 0.05)[0] < T[j]]
+    assert early
+    bad = cov.copy()
+    bad[early[0], T[early[0]], 1, 1] = np.inf
     assert mc.pair_decisions(T, skip, pos, bad, clr) is None

@@ -288,7 +288,11 @@ def _mc_pairs(T, skip, pos, cov, clr, norms, z0, z1, radius, tol4, delta, xmin, 
     its first step (0 when all are 0) and whether a step reaches ``delta``, as
     ``probs.max(1)``, ``probs.argmax(1)`` and ``(probs >= delta).any(1)`` of the step
     probabilities (0 outside ``1..T[i]``).  Also the points tested and whether every
-    evaluated mean and covariance was finite (else the results are not to be used)."""
+    mean and covariance was finite (else the results are not to be used).  The steps of a
+    pair after its first violating step are not evaluated: with ``decide`` a step's count
+    stops at ``lim = max(ceil(delta N), 1)`` hits, so a violating step reports exactly
+    ``lim / N`` and every other step less (a count below ``lim`` is below ``delta N``),
+    and the three results are those of evaluating every step."""
     N = T.shape[0]
     best = np.zeros(N)
     worst = np.zeros(N, dtype=np.int64)
@@ -305,6 +309,11 @@ def _mc_pairs(T, skip, pos, cov, clr, norms, z0, z1, radius, tol4, delta, xmin, 
             if not (np.isfinite(m0) and np.isfinite(m1) and np.isfinite(c00)
                     and np.isfinite(c01) and np.isfinite(c10) and np.isfinite(c11)):
                 finite = False
+                continue
+            if viol[i]:
+                # decided: a step that reaches delta has the capped probability lim / N,
+                # the largest any step can report, so no later step changes the maximum,
+                # its first step or the violation (only the finiteness is still checked)
                 continue
             p, t = _mc_step_jit(m0, m1, c00, c01, c10, c11, clr[i, k], norms, z0, z1,
                                 radius, tol4, delta, True, lim, xmin, xmax, ymin, ymax,
