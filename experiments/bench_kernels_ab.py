@@ -4,7 +4,7 @@
    run to its first solution (env1 and env2, ``--seed``) are recorded, then replayed into
    this checkout's kernel and, with ``--before DIR``, into the kernel of another checkout's
    ``bbt/engine/kernels.py`` (loaded as a module of its own, uncached), alternating call
-   sets; every output (max probability, worst step, violation, points tested) must be equal.
+   sets; the decisions (max probability, worst step, violation) must be equal.
 2. *Closed-form Connect* (``ClosedFormLinear.connect_many``) on groups shaped like RRG-D's
    (a sample and nine neighbours within 2 m, both directions): the compiled edges against
    the BLAS path (``kernels.use("numpy")``), microseconds per edge, alternating; the
@@ -92,11 +92,15 @@ def bench_chance(seed: int, before: Path | None, reps: int) -> None:
         line = (f"{name} seed {seed}: {len(calls)} calls, {steps} steps, {tested} points "
                 f"tested; this checkout {times['this checkout'] * 1e3:.2f} ms")
         if old is not None:
-            same = all(all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+            # the decisions (max probability, worst step, violation) and the finiteness
+            # flag; the points tested may differ (a faster kernel may test fewer)
+            same = all(all(np.array_equal(x, y) for x, y in zip(a[:3], b[:3], strict=True))
+                       and a[4] == b[4]
                        for a, b in zip(outs["before"], outs["this checkout"], strict=True))
-            line += (f", before {times['before'] * 1e3:.2f} ms, ratio "
-                     f"{times['before'] / times['this checkout']:.2f}x, identical outputs: "
-                     f"{same}")
+            before_tested = sum(int(o[3]) for o in outs["before"])
+            line += (f", before {times['before'] * 1e3:.2f} ms ({before_tested} points), "
+                     f"ratio {times['before'] / times['this checkout']:.2f}x, identical "
+                     f"decisions: {same}")
         print(line, flush=True)
 
 
