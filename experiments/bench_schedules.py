@@ -1,14 +1,14 @@
 """Propagations to the first solution under different BBT batch schedules, against RRBT.
 
 Each case is ``planner[,key=value...]`` (planner parameters, e.g. ``bbt,batch_size=5,
-rounds_per_batch=1000``; 1000 rounds means a batch is searched exhaustively before the
-next); every case runs the default variant of ``experiments/tails.py`` (bridge sampling,
-parking) on env1 and env2 and prints, over the seeds, the median and p90 of the
-propagations to the first solution, the median number of samples drawn by then and the
-median time::
+rounds_per_batch=4``; ``rounds_per_batch=none``, BBT's default, searches a batch until
+nothing is left before the next); every case starts from the default variant of
+``experiments/tails.py`` (bridge sampling, parking, the planner's own rounds) on env1 and
+env2 and prints, over the seeds, the median and p90 of the propagations to the first
+solution, the median number of samples drawn by then and the median time::
 
     OPENBLAS_NUM_THREADS=1 python experiments/bench_schedules.py --seeds 10 \\
-        --cases "rrbt;bbt;bbt,rounds_per_batch=1000;bbt,batch_size=5;informed"
+        --cases "rrbt;bbt;bbt,rounds_per_batch=4;bbt,batch_size=5;informed"
 
 Propagation and sample counts are deterministic; the times depend on the machine's load.
 """
@@ -25,14 +25,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-DEFAULT_CASES = ("rrbt;bbt;bbt,rounds_per_batch=1000;bbt,batch_size=5;"
-                 "bbt,batch_size=5,rounds_per_batch=1000;bbt,batch_size=10,rounds_per_batch=8;"
-                 "informed")
+DEFAULT_CASES = ("rrbt;bbt,rounds_per_batch=4;bbt;bbt,batch_size=5,rounds_per_batch=4;"
+                 "bbt,batch_size=5;bbt,batch_size=10,rounds_per_batch=8;informed")
 
 
 def _value(v: str):
     if v in ("true", "false"):
         return v == "true"
+    if v == "none":
+        return None
     try:
         return int(v)
     except ValueError:
@@ -43,6 +44,9 @@ def main(argv=None) -> int:
     from bbt.api import plan
     from bbt.apps.config import load_problem
 
+    sys.path.insert(0, str(HERE))
+    from tails import variant_params
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--cases", default=DEFAULT_CASES)
@@ -52,9 +56,7 @@ def main(argv=None) -> int:
         problem, method = load_problem(HERE / f"{name}.toml")
         for case in args.cases.split(";"):
             planner, *items = case.split(",")
-            params = {"bridge": None, "bridge_std": None}
-            if planner != "rrbt":
-                params["park"] = True
+            params = variant_params("default", planner)
             params.update({k: _value(v) for k, v in (it.split("=") for it in items)})
             m = method.with_planner_params(**params)
             props, samples, times = [], [], []

@@ -32,7 +32,13 @@ HERE = Path(__file__).resolve().parent
 def worker(root: str) -> None:
     """Read ``problem planner seed variant`` lines, plan, print one JSON line each."""
     sys.path.insert(0, str(Path(root) / "experiments"))
-    from tails import VARIANTS
+    try:
+        from tails import variant_params
+    except ImportError:         # an older checkout: one parameter set for every planner
+        from tails import VARIANTS
+
+        def variant_params(variant, planner):
+            return VARIANTS[variant]
 
     from bbt.apps.config import load_problem
     from bbt.engine import search
@@ -50,12 +56,12 @@ def worker(root: str) -> None:
     cache: dict = {}
     for line in sys.stdin:
         path, planner, seed, variant = line.split()
-        if (path, variant) not in cache:
+        if (path, variant, planner) not in cache:
             problem, method = load_problem(path)
             if variant != "file":
-                method = method.with_planner_params(**VARIANTS[variant])
-            cache[path, variant] = problem, method
-        problem, method = cache[path, variant]
+                method = method.with_planner_params(**variant_params(variant, planner))
+            cache[path, variant, planner] = problem, method
+        problem, method = cache[path, variant, planner]
         pl = method.replace(planner=planner).make_planner(problem, seed=int(seed))
         term = pl.default_termination("first", 20.0, None)
         mark.clear()

@@ -7,12 +7,14 @@ first-solution time and propagation count and the number of seeds without a solu
     OPENBLAS_NUM_THREADS=1 python experiments/tails.py --seeds 50 \\
         --planners bbt,informed,rrbt --variants uniform,default --json tails.json
 
-Variants: ``default`` (the derived defaults: bridge sampling on maps with obstacles and
-BBT's parking), ``uniform`` (``bridge = 0``: uniform sampling as in the paper, with
-parking) and ``paper`` (``bridge = 0``, ``park = false``: Algorithm 1 as published, the
-settings the shipped experiments pin; ``park`` concerns BBT only) and ``literal`` (the
-defaults with ``reexpand = true``: re-queued nodes re-propagated along all their out-edges,
-as Algorithm 1 and RRBT read; the work the paper's comparison counts).
+Variants: ``default`` (the derived defaults: bridge sampling on maps with obstacles, BBT's
+parking and each planner's own ``rounds_per_batch``), ``uniform`` (``bridge = 0``: uniform
+sampling as in the paper, with parking) and ``paper`` (``bridge = 0``, ``park = false``:
+Algorithm 1 as published, the settings the shipped experiments pin; ``park`` concerns BBT
+only) and ``literal`` (the defaults with ``reexpand = true``: re-queued nodes
+re-propagated along all their out-edges, as Algorithm 1 and RRBT read; the work the
+paper's comparison counts).
+
 Propagation counts are deterministic; times depend on the machine's load, so compare
 variants from the same run.
 """
@@ -30,14 +32,32 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
+#: ``rounds_per_batch = DEFAULT``: the planner's own default, not the file's pinned value.
+DEFAULT = "planner default"
 VARIANTS = {        # (the shipped experiments pin the paper's settings; these override them)
-    "default": {"bridge": None, "bridge_std": None, "park": True},
-    "uniform": {"bridge": 0.0, "park": True},
+    "default": {"bridge": None, "bridge_std": None, "park": True, "rounds_per_batch": DEFAULT},
+    "uniform": {"bridge": 0.0, "park": True, "rounds_per_batch": DEFAULT},
     "paper": {"bridge": 0.0, "park": False},
     # Algorithm 1 / RRBT literally: a re-queued node is re-propagated along every out-edge
     # of its vertex, also those it was already propagated along (same tree, more work)
-    "literal": {"bridge": None, "bridge_std": None, "park": True, "reexpand": True},
+    "literal": {"bridge": None, "bridge_std": None, "park": True, "reexpand": True,
+                "rounds_per_batch": DEFAULT},
 }
+
+
+def variant_params(variant: str, planner: str) -> dict:
+    """The planner parameters of ``variant`` for ``planner`` (``DEFAULT`` resolved to the
+    planner's declared default; the env1/env2 files pin the published 4 rounds)."""
+    from bbt.base.registry import PLANNERS
+
+    params = dict(VARIANTS[variant])
+    if params.get("rounds_per_batch") == DEFAULT:
+        declared = {p.name: p.default for p in getattr(PLANNERS.get(planner), "params", ())}
+        if "rounds_per_batch" in declared:
+            params["rounds_per_batch"] = declared["rounds_per_batch"]
+        else:
+            del params["rounds_per_batch"]
+    return params
 
 
 def summary(values) -> dict:
@@ -68,7 +88,7 @@ def main(argv=None) -> int:
         problem, method = load_problem(f)
         for planner in args.planners.split(","):
             for variant in args.variants.split(","):
-                m = method.with_planner_params(**VARIANTS[variant])
+                m = method.with_planner_params(**variant_params(variant, planner))
                 times, props = [], []
                 for seed in range(args.seeds):
                     r = plan(problem, m, planner=planner, seed=seed, stop="first",

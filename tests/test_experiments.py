@@ -59,7 +59,11 @@ def test_work_accounting_outcomes_add_up(reexpand):
     spec.loader.exec_module(wa)
     problem, pc = load_problem(path.parent / "single_integrator_wall.toml")
     for planner in ("bbt", "rrbt"):
-        r = wa.account(problem, pc, planner, 0, reexpand=reexpand)
+        # BBT with the published 4 rounds per batch, so that batches arrive while nodes
+        # are queued (its default searches a batch to the end, and on this map finds the
+        # first solution before a node is ever re-queued)
+        kw = {"rounds_per_batch": 4} if planner == "bbt" else {}
+        r = wa.account(problem, pc, planner, 0, reexpand=reexpand, **kw)
         assert r["solved"]
         parts = [r[k] for k in ("chance", "dominated", "skipped", "pruned", "kept")]
         assert all(p >= 0 for p in parts) and sum(parts) == r["propagations"]

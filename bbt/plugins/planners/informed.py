@@ -492,7 +492,8 @@ class InformedBBT(BeliefPlanner):
                 rounds += 1
             if self.should_stop():
                 return
-            if self.samples_left() and rounds >= self.settings.rounds_per_batch:
+            limit = self.settings.rounds_per_batch
+            if self.samples_left() and limit is not None and rounds >= limit:
                 self._new_batch(q_next)
                 rounds = 0
             while not self._live(q_next):
