@@ -4,11 +4,19 @@ Exploration adds batches of ``m`` samples with RRG-D; exploitation propagates *e
 of ``Q_current`` once along all outgoing edges (least cost first), collecting the new
 non-dominated nodes in ``Q_next`` for the next round instead of searching exhaustively.
 
-``NewBatch`` holds after ``rounds_per_batch`` rounds of the inner loop (when it is set; by
-default it is not), or at once when ``Q_next`` is empty (and samples remain);
-``Terminate`` is the :class:`Termination`.  When ``Q_next`` is empty and a batch brings no
-node into it (no new edge leaves a vertex that has beliefs), further batches are drawn
-until one does or the sample budget is spent.
+``NewBatch`` holds after ``rounds_per_batch`` rounds of the inner loop (when it is set), or
+at once when ``Q_next`` is empty (and samples remain); ``Terminate`` is the
+:class:`Termination`.  When ``Q_next`` is empty and a batch brings no node into it (no new
+edge leaves a vertex that has beliefs), further batches are drawn until one does or the
+sample budget is spent.
+
+By default ``rounds_per_batch`` is unset: a batch's search runs until ``Q_next`` is empty,
+over the vertices that can reach the goal (see ``park``), before the next batch comes.
+Four rounds per batch, the setting of the published runs (which the paper files pin),
+adds batches while the search is still under way; on env1 and env2 that cost 17-22 % more
+propagations and 1.4-2x the time to the first solution, because four rounds do not carry
+the search through a detour (``experiments/RESULTS_PERFORMANCE.md``, fourth round).  The
+schedule does not change the exhausted tree (Proposition 1).
 
 Postponing the nodes that cannot reach the goal (``park``, default on)
 -----------------------------------------------------------------------
