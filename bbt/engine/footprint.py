@@ -461,22 +461,10 @@ def _mc_counts(mu, L, start, limit, z, bx, by, xmin, xmax, ymin, ymax, obs_bbox,
                         gap[k] = max(gap[k], m - off)
                 for k in range(n):      # not separated by more than tol: a hit
                     hit[k] |= near[k] & (1 - int(gap[k] > tol))
-            h = 0
-            for k in range(n):
-                h += hit[k]
-            if cnt + h >= lim:
-                stop = -1
-                for k in range(n):
-                    if hit[k]:
-                        cnt += 1
-                        if cnt >= lim:
-                            stop = k
-                            break
-                if stop >= 0:
-                    t = i0 + stop + 1 - st
-                    break
-            else:
-                cnt += h
+            cnt, stop = _kernels._block_count_jit(hit, n, cnt, lim)
+            if stop >= 0:
+                t = i0 + stop + 1 - st
+                break
             i0 += n
         hits[s] = cnt
         tested[s] = t

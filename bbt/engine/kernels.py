@@ -1595,6 +1595,26 @@ _near_boxes3_jit = None if numba is None else numba.njit(inline="always")(_near_
 _TAIL_BLOCK3 = 64
 
 
+def _block_count(flags, n, cnt, lim):  # pragma: no cover - compiled
+    """Add the hits ``flags[:n]`` of one block of a tail to the count ``cnt``, stopping at
+    ``lim``: ``(count, k)`` with ``k`` the index in the block of the hit at which the count
+    reached ``lim`` (where a point-by-point loop would have stopped), else ``-1``."""
+    h = 0
+    for k in range(n):
+        h += flags[k]
+    if cnt + h < lim:
+        return cnt + h, -1
+    for k in range(n):
+        if flags[k]:
+            cnt += 1
+            if cnt >= lim:
+                return cnt, k
+    return cnt, -1
+
+
+_block_count_jit = None if numba is None else numba.njit(inline="always")(_block_count)
+
+
 def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, gen_start,
                      gen_a, gen_b, tol):  # pragma: no cover - compiled
     """The 3-D twin of :func:`_mc_tail_counts`: per step ``s``, how many of the norm-sorted
@@ -1676,22 +1696,10 @@ def _mc_tail_counts3(mu, L, reach, start, limit, zs, lo, hi, boxes, gen_bbox, ge
                         inside[k] &= 1 - int(v - cb > tol)
                 for k in range(n):
                     H[k] |= inside[k]
-            h = 0
-            for k in range(n):
-                h += H[k]
-            if cnt + h >= lim:
-                stop = -1
-                for k in range(n):
-                    if H[k]:
-                        cnt += 1
-                        if cnt >= lim:
-                            stop = k
-                            break
-                if stop >= 0:
-                    t = i0 + stop + 1 - st
-                    break
-            else:
-                cnt += h
+            cnt, stop = _block_count_jit(H, n, cnt, lim)
+            if stop >= 0:
+                t = i0 + stop + 1 - st
+                break
             i0 += n
         hits[s] = cnt
         tested[s] = t
