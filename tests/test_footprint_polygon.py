@@ -77,7 +77,7 @@ def test_touching_counts_and_non_finite_poses_collide():
 
 @pytest.mark.skipif(not kernels.ENABLED, reason="numba not available")
 @pytest.mark.parametrize("verts", [RECT, KITE])
-def test_compiled_mc_counts_are_a_loop_that_stops_at_the_limit(verts):
+def test_compiled_mc_counts_are_a_loop_that_stops_at_the_limit(verts, stopping_loop_counts):
     """mc_counts (blocks of draws, branch-free separating-axis tests) against a loop over
     footprints_collide, draw by draw, that stops at the limit-th hit: the same hit counts and
     the same draws tested, with touching placements, draws off the map, tails of every
@@ -104,14 +104,7 @@ def test_compiled_mc_counts_are_a_loop_that_stops_at_the_limit(verts):
     with kernels.use("numpy"):
         np.testing.assert_array_equal(footprints_collide(ws, fp, P.reshape(-1, 3)),
                                       hit.ravel())
-    want_hits, want_tested = np.zeros(S, np.int64), np.zeros(S, np.int64)
-    for s in range(S):
-        for i in range(start[s], N):
-            want_tested[s] += 1
-            if hit[s, i]:
-                want_hits[s] += 1
-                if want_hits[s] >= limit[s]:
-                    break
+    want_hits, want_tested = stopping_loop_counts(hit, start, limit)
     hits, tested = mc_counts(ws, fp, mu, L, start, limit, z)
     np.testing.assert_array_equal(hits, want_hits)
     np.testing.assert_array_equal(tested, want_tested)

@@ -190,7 +190,7 @@ def test_monte_carlo_compiled_and_numpy_agree_and_skip_is_exact():
 
 
 @pytest.mark.skipif(not kernels.ENABLED, reason="numba not available")
-def test_compiled_tail_counts_are_a_loop_that_stops_at_the_limit():
+def test_compiled_tail_counts_are_a_loop_that_stops_at_the_limit(stopping_loop_counts):
     """kernels.mc_tail_counts3 (blocks of points, branch-free tests) against a per-point
     loop over env.in_collision that stops at the limit-th hit: the same hit counts and the
     same points tested, with points on the bounds, on box faces, edges and corners and at
@@ -221,14 +221,7 @@ def test_compiled_tail_counts_are_a_loop_that_stops_at_the_limit():
     P = mu[:, None, :] + acc
     reach = np.abs(acc).max(axis=(1, 2)) * (1.0 + 1e-9) + 1e-9
     hit = env.in_collision(P)
-    want_hits, want_tested = np.zeros(S, np.int64), np.zeros(S, np.int64)
-    for s in range(S):
-        for i in range(start[s], N):
-            want_tested[s] += 1
-            if hit[s, i]:
-                want_hits[s] += 1
-                if want_hits[s] >= limit[s]:
-                    break
+    want_hits, want_tested = stopping_loop_counts(hit, start, limit)
     hits, tested = kernels.mc_tail_counts3(env, mu, L, reach, start, limit, zs)
     np.testing.assert_array_equal(hits, want_hits)
     np.testing.assert_array_equal(tested, want_tested)
