@@ -18,7 +18,7 @@ from bbt.apps.config import load_problem, problem_from_dict
 from bbt.apps.harness.compare import compare
 from bbt.base.errors import ParameterError
 from bbt.base.registry import PLANNERS
-from bbt.base.termination import SampleBudget
+from bbt.base.termination import FirstSolution, SampleBudget
 from bbt.engine.graph import Sampler
 from bbt.plugins.planners import InformedBBT
 from bbt.plugins.planners.informed import (
@@ -179,6 +179,33 @@ def test_no_nominal_path_means_no_propagation(env1):
     assert math.isinf(pl.h[pl.v_start])
     assert res.stats["propagations"] == 0
     assert res.stats["samples"] == 60
+
+
+@pytest.mark.parametrize("seed", [0, 5, 6])
+def test_new_batch_only_when_nothing_below_c_best_is_left(env1, seed, monkeypatch):
+    """With ``rounds_per_batch`` unset, a batch is drawn only when the contours have nothing
+    left to raise: every alive node with ``f < c_best`` (finite ``f`` before the first
+    solution) has been propagated along all of its vertex's out-edges.  (Nodes created above
+    the contour during a round wait in ``Q_next``; they once escaped the raise and a batch
+    came early, at 120 instead of 80 samples on env1 seed 0.)"""
+    problem, pc = env1
+    pc = pc.with_planner_params(park=True, bridge=None, bridge_std=None)
+    pl = InformedBBT(problem, pc, seed=seed, rounds_per_batch=None, informed_sampling=False)
+    draws = []
+    original = InformedBBT._new_batch
+
+    def checked(self, q_next):
+        if self.graph.samples:          # (the first batch finds nothing to expand)
+            out = self.graph.out
+            waiting = [nd for nd in self.tree.nodes if nd.alive and not self.useless(nd)
+                       and nd.expanded < len(out[nd.vertex])]
+            draws.append(len(waiting))
+        original(self, q_next)
+
+    monkeypatch.setattr(InformedBBT, "_new_batch", checked)
+    res = pl.solve(FirstSolution())
+    assert res.best_cost is not None and len(draws) >= 1
+    assert draws == [0] * len(draws)
 
 
 # -- informed sampling ----------------------------------------------------------------------

@@ -382,6 +382,18 @@ class InformedBBT(BeliefPlanner):
                 else:                     # keep the contour heap's key = the current f
                     heapq.heappush(self._heap, (self.f(nd), nid))
 
+    def _park_queued(self, queue: dict) -> None:
+        """Park the alive nodes of ``queue`` (none of them expandable), so that
+        :meth:`_raise_limit` sees them: a node created above the contour waits in
+        ``Q_next``, not among the parked, and a raise of ``L`` that only they could use
+        would otherwise be missed and a batch drawn instead."""
+        nodes = self.tree.nodes
+        for nid in list(queue):
+            nd = nodes[nid]
+            if nd.alive and not self._is_parked(nd):
+                self._park(nd)
+        queue.clear()
+
     def _raise_limit(self, queue: dict) -> bool:
         """f-contours: raise ``L`` past the least parked ``f < c_best``; False if none."""
         if self.contour is None:
@@ -497,6 +509,7 @@ class InformedBBT(BeliefPlanner):
                 self._new_batch(q_next)
                 rounds = 0
             while not self._live(q_next):
+                self._park_queued(q_next)
                 if self._raise_limit(q_next):
                     break
                 if not self.samples_left() or self.should_stop():
