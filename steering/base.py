@@ -58,6 +58,17 @@ class Edge:
     dts: np.ndarray | None = None
     info: dict = field(default_factory=dict)
 
+    @classmethod
+    def lti(cls, states: np.ndarray, controls: np.ndarray, gains: np.ndarray, cost: float,
+            info: dict) -> Edge:
+        """``Edge(states, controls, gains, cost, info=info)`` of a model whose constant
+        matrices apply (``A = B = G = dts = None``), without the frozen dataclass's
+        per-field ``__setattr__`` (backends make one per Connect): the same object."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(states=states, controls=controls, gains=gains, cost=cost,
+                            A=None, B=None, G=None, dts=None, info=info)
+        return obj
+
     @property
     def steps(self) -> int:
         """Number of time steps ``T``."""

@@ -418,10 +418,7 @@ class ClosedFormLinear:
             raise SteeringError(
                 f"x_a and x_b must have shape ({n},), got {x_a.shape} and {x_b.shape}"
             )
-        # fast finiteness test (a sum of finite values overflows only for absurd inputs)
-        with np.errstate(all="ignore"):
-            total = float(x_a.sum() + x_b.sum())
-        if not math.isfinite(total) and not (np.isfinite(x_a).all() and np.isfinite(x_b).all()):
+        if not (np.isfinite(x_a).all() and np.isfinite(x_b).all()):
             return ConnectFailure("non_finite", "x_a or x_b has non-finite entries")
         if not self._any_valid:
             return ConnectFailure(
@@ -574,13 +571,8 @@ class ClosedFormLinear:
         if gains is None:
             gains = np.broadcast_to(self.K, (T, self.m, self.n))
             self._gains_cache[T] = gains
-        return Edge(
-            states=states,
-            controls=controls,
-            gains=gains,
-            cost=self.dt * energy + self.time_weight * T * self.dt,
-            info=info,
-        )
+        return Edge.lti(states, controls, gains,
+                        self.dt * energy + self.time_weight * T * self.dt, info)
 
     def __repr__(self) -> str:
         return (

@@ -167,11 +167,14 @@ def test_first_batch_without_start_edge_keeps_sampling(env1, planner, seed):
 
 @pytest.mark.parametrize(("planner", "seed", "propagations", "cost"), [
     ("bbt", 3, 1602, 125.45403846574129), ("bbt", 4, 1642, 123.44679094739993),
-    ("informed", 3, 188, 125.45403846574129), ("informed", 4, 109, 123.44679094739993),
+    ("informed", 3, 774, 125.45403846574129), ("informed", 4, 385, 123.44679094739993),
 ])
 def test_first_solution_pinned(env1, planner, seed, propagations, cost):
     """Runs whose first batch queues the start: propagation counts and costs recorded before
-    the fix for first batches that queue nothing (which must not change them)."""
+    the fix for first batches that queue nothing (which must not change them).  The
+    informed counts were re-recorded when the contours began to see the nodes waiting in
+    ``Q_next`` (188 and 109 before: a batch came early instead of a raise of ``L``; same
+    costs)."""
     problem, pc = env1
     r = plan(problem, pc, planner=planner, seed=seed, stop="first")
     assert r.stats["propagations"] == propagations

@@ -20,6 +20,7 @@ as inside).
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from itertools import accumulate
 
 import numpy as np
 import shapely
@@ -420,29 +421,30 @@ class Environment:
         (len(polylines),) bool ndarray
         """
         lines = [np.asarray(p, dtype=float) for p in polylines]
-        out = np.zeros(len(lines), dtype=bool)
         if not lines:
-            return out
+            return np.zeros(0, dtype=bool)
         for p in lines:
             if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
                 raise ValueError(f"points must have shape (K >= 1, 2), got {p.shape}")
-        lens = np.array([p.shape[0] for p in lines])
-        first = np.cumsum(lens) - lens
-        P = np.concatenate(lines)
-        g = np.repeat(np.arange(len(lines)), lens)
+        # (index sums of a few dozen polylines: Python's are faster than NumPy's here)
+        lens = [p.shape[0] for p in lines]
+        ends = list(accumulate(lens))
+        first = np.array([e - k for e, k in zip(ends, lens, strict=True)], dtype=np.int64)
+        P = lines[0] if len(lines) == 1 else np.concatenate(lines)
         x, y = P[:, 0], P[:, 1]
-        with np.errstate(invalid="ignore"):
-            inside = (np.isfinite(P).all(axis=1) & (x > self._xmin) & (x < self._xmax)
-                      & (y > self._ymin) & (y < self._ymax))
+        # (comparisons with NaN are False and do not warn)
+        inside = (np.isfinite(P).all(axis=1) & (x > self._xmin) & (x < self._xmax)
+                  & (y > self._ymin) & (y < self._ymax))
         ok = np.logical_and.reduceat(inside, first)
         if self._union is None:
             return ok
-        hit = _kernels.polylines_hit_boxes(self, P, first, first + lens)
+        hit = _kernels.polylines_hit_boxes(self, P, first, np.array(ends, dtype=np.int64))
         if hit is not None:
             return ok & ~hit
         cand = np.flatnonzero(ok)
         if cand.size == 0:
             return ok
+        g = np.repeat(np.arange(len(lines)), lens)
         sel = ok[g]
         P, g = P[sel], g[sel]
         # Remove consecutive duplicates within each polyline; a lone point is a point.

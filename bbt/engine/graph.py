@@ -23,6 +23,7 @@ import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from itertools import accumulate
 
 import numpy as np
 
@@ -42,6 +43,14 @@ class GraphEdge:
     target: int
     edge: object          # steering.base.Edge
     data: EdgeData
+
+    @classmethod
+    def make(cls, id: int, source: int, target: int, edge, data: EdgeData) -> GraphEdge:
+        """``GraphEdge(...)`` without the frozen dataclass's per-field ``__setattr__`` (the
+        graph makes one per edge): the same object."""
+        obj = object.__new__(cls)
+        obj.__dict__.update(id=id, source=source, target=target, edge=edge, data=data)
+        return obj
 
 
 class Sampler:
@@ -244,18 +253,28 @@ class Graph:
             if not edge:
                 g.fails.append(f"connect:{edge.reason}")
                 continue
-            # (a finite sum has finite terms: the full test only when the sum is not)
-            if not (math.isfinite(edge.states.sum()) or np.isfinite(edge.states).all()):
-                g.fails.append("connect:non_finite")
-                continue
             g.edges.append(edge)
             g.idx.append(i)
-        if g.edges:
+        if not g.edges:
+            return g
+        S = (g.edges[0].states if len(g.edges) == 1
+             else np.concatenate([e.states for e in g.edges]))
+        # (a finite sum has finite terms: the per-edge test only when the sum is not)
+        if not math.isfinite(S.sum()):
+            keep = [j for j, e in enumerate(g.edges) if np.isfinite(e.states).all()]
+            g.fails += ["connect:non_finite"] * (len(g.edges) - len(keep))
+            g.edges = [g.edges[j] for j in keep]
+            g.idx = [g.idx[j] for j in keep]
+            if not g.edges:
+                return g
+            S = np.concatenate([e.states for e in g.edges])
+        if len(g.edges) == 1:
+            g.pos = [S[:, marg]]
+        else:
             # the collision coordinates of every edge: one gather, then row slices
             lens = [e.states.shape[0] for e in g.edges]
-            X = np.concatenate([e.states for e in g.edges])[:, marg]
-            ends = np.cumsum(lens).tolist()
-            g.pos = [X[a - k:a] for a, k in zip(ends, lens, strict=True)]
+            X = S[:, marg]
+            g.pos = [X[a - k:a] for a, k in zip(accumulate(lens), lens, strict=True)]
         return g
 
     def _obstacle_free(self, groups) -> None:
@@ -299,7 +318,7 @@ class Graph:
         if P.shape[1] != len(self.pos):
             P = np.ascontiguousarray(P[:, :len(self.pos)])
         lens = [p.shape[0] for p in pos]
-        ends = np.cumsum(lens).tolist()
+        ends = list(accumulate(lens))
         starts = [0, *ends[:-1]]
         cl = self.env.clearance(P)
         clear = [cl[a:b] for a, b in zip(starts, ends, strict=True)]
@@ -365,7 +384,7 @@ class Graph:
 
     def add_edge(self, a: int, b: int, steered) -> int:
         edge, data = steered
-        ge = GraphEdge(id=len(self.edges), source=a, target=b, edge=edge, data=data)
+        ge = GraphEdge.make(len(self.edges), a, b, edge, data)
         self.edges.append(ge)
         self.out[a].append(ge.id)
         return ge.id

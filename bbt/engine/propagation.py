@@ -107,14 +107,18 @@ def _edge_data_defaults() -> dict:
 
 _EDGE_DEFAULTS = _edge_data_defaults()
 _EDGE_FIELDS = frozenset(f for f in EdgeData.__dataclass_fields__)
+_EDGE_KEYS_OK: set[tuple] = set()        # key sets make_edge_data has validated
 
 
 def make_edge_data(**fields) -> EdgeData:
     """``EdgeData(**fields)`` without the frozen dataclass's per-field ``__setattr__``
     (the graph makes one per edge): the same object, the unset fields at their defaults."""
-    missing = _EDGE_FIELDS.difference(fields).difference(_EDGE_DEFAULTS)
-    if missing or not _EDGE_FIELDS.issuperset(fields):
-        return EdgeData(**fields)           # let the dataclass report the error
+    keys = tuple(fields)
+    if keys not in _EDGE_KEYS_OK:           # (callers pass the same few key sets)
+        missing = _EDGE_FIELDS.difference(fields).difference(_EDGE_DEFAULTS)
+        if missing or not _EDGE_FIELDS.issuperset(fields):
+            return EdgeData(**fields)       # let the dataclass report the error
+        _EDGE_KEYS_OK.add(keys)
     obj = object.__new__(EdgeData)
     obj.__dict__.update(_EDGE_DEFAULTS)
     obj.__dict__.update(fields)
