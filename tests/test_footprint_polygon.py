@@ -378,3 +378,36 @@ def test_simulate_with_the_robot_of_another_file(tmp_path, capsys):
     rate = [float(line.split("runs that ever collide ")[1].split()[0])
             for line in (out, point) if "runs that ever collide" in line]
     assert rate[0] > rate[1] and code in (0, 3)
+
+
+@pytest.mark.parametrize("verts", [RECT, KITE, NOTCH, [[0, 0], [4, 0], [0, 3]]])
+def test_min_width_is_the_least_extent_over_all_directions(verts):
+    """Against a dense sweep of directions (the width is attained across an edge of the
+    convex hull, so the sweep can only find it or more), invariant under rotation of the
+    body frame; the rectangle's is its short side, the 3-4-5 triangle's its altitude."""
+    fp = Footprint(verts, heading=2)
+    V = np.asarray(verts, dtype=float)
+    a = np.linspace(0.0, np.pi, 20001)
+    proj = V @ np.stack([np.cos(a), np.sin(a)])
+    swept = (proj.max(axis=0) - proj.min(axis=0)).min()
+    assert fp.min_width <= swept + 1e-12
+    assert swept - fp.min_width < 1e-3          # (the sweep's resolution)
+    c, s = math.cos(0.7), math.sin(0.7)
+    assert Footprint(V @ np.array([[c, s], [-s, c]]), heading=2).min_width == \
+        pytest.approx(fp.min_width, rel=1e-12)
+    if verts is RECT:
+        assert fp.min_width == pytest.approx(1.0)
+    if len(verts) == 3:
+        assert fp.min_width == pytest.approx(2.4)
+
+
+def test_bridge_default_measures_a_footprints_doorway_on_the_workspace():
+    """The car's 1.6 m door: its circumscribed disc (radius 1.12 m) finds no grid route,
+    which used to switch the bridge test off; the workspace's gap less the car's least width
+    (1 m) leaves about 0.6 m, under half the near radius, so the bridge is on, and the rule
+    says what was measured."""
+    problem, method = load_problem(HERE / "car_footprint.toml")
+    r = plan(problem, method.with_planner_params(bridge=None), seed=0, max_samples=1)
+    val = r.settings["planner.bridge"]
+    assert val["value"] == pytest.approx(1.0 / 3.0)
+    assert "least width 1)" in val["rule"] and "facing through it" in val["rule"]

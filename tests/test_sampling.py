@@ -127,6 +127,36 @@ def test_bridge_ends_must_be_in_obstacles_not_outside_the_bounds():
     assert (X >= 0).all() and (X <= 10).all()
 
 
+def test_bridge_turns_a_footprint_along_the_doorway():
+    """A 1.0 x 0.5 m robot and a 1.5 m door in a wall along y (the suite's doorway room):
+    the bridge's samples are poses, free for the placed footprint, in the doorway and facing
+    through it (the bridge's ends lie on the two door posts, so the passage runs along x);
+    at uniform headings a quarter of the same midpoints would be poses in collision."""
+    from bbt.engine.footprint import Footprint, FootprintEnvironment
+
+    ws = Environment([[0, 12], [0, 8]], [box(6.0, 0.0, 6.4, 3.25), box(6.0, 4.75, 6.4, 8.0)])
+    fp = Footprint([[-0.5, -0.25], [0.5, -0.25], [0.5, 0.25], [-0.5, 0.25]], heading=2)
+    env = FootprintEnvironment.from_workspace(ws, fp)
+    lo, hi = [0.5, 0.5, -np.pi], [11.5, 7.5, np.pi]
+
+    def bridged(seed):
+        s = Sampler(lo, hi, env, [0, 1, 2], seed=seed, bridge=0.5, bridge_std=1.5)
+        return np.array([x for x in (s._bridge() for _ in range(300)) if x is not None])
+
+    B = bridged(1)
+    assert len(B) >= 100
+    assert not env.in_collision(B).any()
+    door = (B[:, 0] > 5.0) & (B[:, 0] < 7.4) & (B[:, 1] > 3.25) & (B[:, 1] < 4.75)
+    assert door.mean() > 0.8       # (the others bridge a post and the border's margin)
+    facing = np.abs(np.cos(B[door, 2]))                    # 1: facing through the door
+    assert np.median(facing) > 0.95 and facing.min() > 0.5
+    assert (B[:, 2] >= -np.pi).all() and (B[:, 2] < np.pi).all()
+    rng = np.random.default_rng(0)
+    turned = np.column_stack([B[:, :2], rng.uniform(-np.pi, np.pi, len(B))])
+    assert env.in_collision(turned).mean() > 0.2
+    np.testing.assert_array_equal(B, bridged(1))             # a seed fixes the sequence
+
+
 def test_bottleneck_is_half_the_gap_width():
     """The widest route through a wall with a gap of width w keeps clearance w / 2 (up to
     the grid's cell, by which the conservative grid errs low); a closed wall has none."""

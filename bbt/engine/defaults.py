@@ -82,6 +82,7 @@ class ProblemScale:
     near_radius: float | None = None      # max_radius once known (for the steering)
     obstacles: int = 0                    # number of obstacles on the map
     passage: float | None = None          # width of the narrowest gap on the widest route
+    passage_rule: str = "the widest route's narrowest gap"   # what ``passage`` measures
     steps_per_edge: int = STEPS_PER_EDGE
 
 
@@ -114,19 +115,32 @@ def problem_scale(problem, metric_weights=None, passages: bool = False) -> Probl
                         free_fraction=free, free_measure=measure, cov_scale=s,
                         dt=float(model.dt), delta=float(problem.delta),
                         obstacles=len(problem.environment.obstacles),
-                        passage=_passage(problem) if passages else None)
+                        **(_passage(problem) if passages else {}))
 
 
-def _passage(problem) -> float | None:
+def _passage(problem) -> dict:
+    """``passage`` and ``passage_rule`` of :class:`ProblemScale`.  For a robot with a
+    footprint the gap is measured on the workspace map and the footprint's least width
+    taken from it: what is left to the robot facing through the gap (its circumscribed
+    disc, which the map's bare positions stand for, may not pass a door the robot passes
+    turned along it)."""
     env = problem.environment
     pos = list(problem.model.position)
     if not env.obstacles or len(pos) != np.asarray(env.bounds).shape[0]:
-        return None
+        return {}
     from bbt.engine.passages import bottleneck_clearance
 
-    b = bottleneck_clearance(env, problem.x0[pos], problem.goal.state[pos],
+    fp = getattr(env, "footprint", None)
+    ws = env if fp is None else env.workspace
+    b = bottleneck_clearance(ws, problem.x0[pos], problem.goal.state[pos],
                              max_cells=_PASSAGE_CELLS)
-    return None if b is None else 2.0 * b
+    if b is None:
+        return {"passage": None}
+    if fp is None:
+        return {"passage": 2.0 * b}
+    return {"passage": max(2.0 * b - fp.min_width, 0.0),
+            "passage_rule": f"the room the widest route's narrowest gap leaves the "
+                            f"footprint (least width {fp.min_width:.3g}) facing through it"}
 
 
 #: The bridge test's share of the samples and its offset relative to the near radius.
@@ -173,11 +187,10 @@ def derive_planner(settings: dict, scale: ProblemScale, given=()) -> dict[str, t
             out["bridge"] = (0.0, "0: no narrow passage measured (no grid route from the "
                                   "start to the goal)")
         elif w < BRIDGE_PASSAGE * r:
-            out["bridge"] = (BRIDGE_FRACTION, f"{BRIDGE_FRACTION:.3g}: the widest route's "
-                             f"narrowest gap {w:.3g} is under {BRIDGE_PASSAGE:g} x the near "
-                             f"radius {r:.3g}")
+            out["bridge"] = (BRIDGE_FRACTION, f"{BRIDGE_FRACTION:.3g}: {scale.passage_rule} "
+                             f"is {w:.3g}, under {BRIDGE_PASSAGE:g} x the near radius {r:.3g}")
         else:
-            out["bridge"] = (0.0, f"0: the widest route's narrowest gap {w:.3g} is at least "
+            out["bridge"] = (0.0, f"0: {scale.passage_rule} is {w:.3g}, at least "
                              f"{BRIDGE_PASSAGE:g} x the near radius {r:.3g}")
     if "bridge_std" in settings and settings["bridge_std"] is None:
         r = settings.get("max_radius") or out["max_radius"][0]

@@ -66,6 +66,9 @@ class Footprint:
         Counter-clockwise, without the closing vertex.
     radius : float
         Circumscribed radius about the reference point: ``max ||v||``.
+    min_width : float
+        The polygon's least width over all directions (that of its convex hull, attained
+        across one of the hull's edges): the narrowest gap it passes facing through it.
     convex : bool
     polygon : shapely.Polygon
         The body-frame polygon.
@@ -104,6 +107,11 @@ class Footprint:
         self.vertices = ring
         self.polygon = poly
         self.radius = float(np.max(np.hypot(ring[:, 0], ring[:, 1])))
+        hull = np.asarray(poly.convex_hull.exterior.coords, dtype=float)
+        he = np.diff(hull, axis=0)
+        hn = np.column_stack([he[:, 1], -he[:, 0]]) / np.hypot(he[:, 0], he[:, 1])[:, None]
+        proj = hull[:-1] @ hn.T
+        self.min_width = float(np.min(proj.max(axis=0) - proj.min(axis=0)))
         e = np.roll(ring, -1, axis=0) - ring
         cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
         self.convex = bool(np.all(cross >= -1e-12 * max(self.radius, 1.0) ** 2))

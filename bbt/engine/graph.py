@@ -30,6 +30,7 @@ import numpy as np
 from bbt.base.protocols import Capability
 from bbt.engine import instrument as _instr
 from bbt.engine.footprint import collision_coords
+from bbt.engine.geometry import wrap_angle
 from bbt.engine.nearest import NearestNeighbors
 from bbt.engine.propagation import EdgeData, make_edge_data
 
@@ -72,7 +73,17 @@ class Sampler:
 
     ``position`` lists the state indices the collision test takes: the position, and for a
     robot with a footprint the heading (:func:`bbt.engine.footprint.collision_coords`); the
-    bridge moves the position only.
+    bridge places the position.  For a robot with a footprint on a planar map it also turns
+    the robot *along* the passage: the bridge's ends lie in the obstacles on the two sides
+    of the passage (tested on the workspace map), so the passage runs perpendicular to
+    ``b - a``, and the midpoint's heading is that perpendicular, one way or the other at
+    random; the midpoint is then tested as that pose.  (At a uniform heading many
+    midpoints in a doorway are poses in collision, whose edges all fail; and a door
+    narrower than the footprint's circumscribed disc but wide enough for the robot facing
+    through it gets samples at all.)  Candidates whose heading falls outside the sampling
+    box are dropped; a heading the box does not vary is left alone.  Measured on the
+    suite's doorway room, seeds 0-4: first solutions in 0.09-0.7 s, where uniform headings
+    took up to 50 s (``experiments/RESULTS_PERFORMANCE.md``, fifth round).
     """
 
     def __init__(self, low, high, environment, position, seed: int = 0, max_tries: int = 10_000,
@@ -101,6 +112,11 @@ class Sampler:
         self._bpos = self.pos[: np.asarray(environment.bounds).shape[0]]
         boxes = getattr(environment, "obstacle_boxes", None)
         self._boxes = None if boxes is None else np.asarray(boxes, dtype=float)
+        # the heading a footprint's map places it by (its poses: position, then heading)
+        fp = getattr(environment, "footprint", None)
+        h = None if fp is None else int(fp.heading)
+        self.heading = (h if h is not None and len(self._bpos) == 2
+                        and self.low[h] < self.high[h] else None)
 
     def _uniform(self) -> np.ndarray:
         return self.low + (self.high - self.low) * self.rng.random(self.low.shape)
@@ -138,13 +154,29 @@ class Sampler:
             self.drawn += k
             blo, bhi = self.env.bounds[:, 0], self.env.bounds[:, 1]
             lo, hi = self.low[self._bpos], self.high[self._bpos]
-            hit = self.env.in_collision(np.concatenate([a, b, m])).reshape(3, k)
             inside = np.all((a >= blo) & (a <= bhi), axis=1) & np.all(
                 (b >= blo) & (b <= bhi), axis=1)
-            ok = hit[0] & hit[1] & inside & ~hit[2] & np.all((m >= lo) & (m <= hi), axis=1)
+            ok = inside & np.all((m >= lo) & (m <= hi), axis=1)
+            th = None
+            if self.heading is not None:
+                d = b - a
+                th = wrap_angle(np.arctan2(d[:, 1], d[:, 0])
+                                + np.pi * (0.5 + self.rng.integers(0, 2, k)))
+                h = self.heading
+                ok &= (th >= self.low[h]) & (th <= self.high[h])
+            if th is not None:
+                # the ends inside the workspace's obstacles (not merely within the disc's
+                # radius of one, where the direction a -> b says nothing of the passage)
+                hit = self.env.workspace.in_collision(np.concatenate([a, b])).reshape(2, k)
+                ok &= hit[0] & hit[1] & ~self.env.in_collision(np.column_stack([m, th]))
+            else:
+                hit = self.env.in_collision(np.concatenate([a, b, m])).reshape(3, k)
+                ok &= hit[0] & hit[1] & ~hit[2]
             for i in np.flatnonzero(ok)[::-1].tolist():
                 out = x[i]
                 out[self._bpos] = m[i]
+                if th is not None:
+                    out[self.heading] = th[i]
                 self._pool.append(out)
         if not self._pool:
             self.bridge_fallbacks += 1

@@ -81,7 +81,8 @@ ENGINE_PARAMS = (
           "metric", ge=0, derived="1 for every state"),
     Param("bridge", "float", None, "fraction of the samples drawn by the bridge test for "
           "narrow passages (0: uniform sampling only)", ge=0, lt=1,
-          derived="1/3 when the widest route's narrowest gap is under half max_radius, else 0"),
+          derived="1/3 when the widest route's narrowest gap (for a footprint: the room "
+          "it leaves the footprint facing through it) is under half max_radius, else 0"),
     Param("bridge_std", "float", None, "standard deviation of the bridge test's offset, "
           "per position axis", gt=0, derived="0.5 x max_radius"),
     Param("chunk", "int", 256, "(node, edge) pairs per batched propagation call", ge=1),
