@@ -164,7 +164,6 @@ class Sampler:
                                 + np.pi * (0.5 + self.rng.integers(0, 2, k)))
                 h = self.heading
                 ok &= (th >= self.low[h]) & (th <= self.high[h])
-            if th is not None:
                 # the ends inside the workspace's obstacles (not merely within the disc's
                 # radius of one, where the direction a -> b says nothing of the passage)
                 hit = self.env.workspace.in_collision(np.concatenate([a, b])).reshape(2, k)
