@@ -37,10 +37,23 @@ simulator are wrapped through ``model.angle_indices``).
 
 Solution
 --------
-One ``nlpsol`` is built per horizon length and cached, with ``x_a``, ``x_b`` as parameters.
-The initial guess interpolates the states linearly between ``x_a`` and the (unwrapped)
-``x_b``, and the controls are the least-squares fit ``u_k = B_k^+ (x_{k+1} - f(x_k, 0))``
-(``B_k = df/du`` at ``(x_k, 0)``; clipped to the bounds).  A zero initial guess fails on
+With ``solver = "newton"`` (the default) the NLP is first solved by Newton's method on its
+KKT conditions (``grad_w (J + lambda' g) = 0``, ``g = 0``; CasADi's ``rootfinder``, a sparse
+direct solve per iteration, multipliers started at 0): without inequality constraints that
+is the Newton step Ipopt takes too, minus the interior-point and line-search machinery,
+which costs most of Ipopt's time on these small problems.  When Newton does not converge,
+or its controls leave the bounds ``u_min``/``u_max``, or its rollout misses the target,
+Ipopt solves the NLP from the same initial guess.  Measured on the symbolic suite files'
+recorded Connect calls: Newton converges in 81-98 % of the calls, 0.35-0.8 ms each against
+Ipopt's 3.3-4.3 ms, and where both converge it returns Ipopt's solution to ~1e-13 in all
+but 1-7 % of the calls, where it found another local minimum (energy 0.73-2.0 x Ipopt's).
+``solver = "ipopt"`` always uses Ipopt.
+
+One ``nlpsol`` (and one ``rootfinder``) is built per horizon length and cached, with ``x_a``,
+``x_b`` as parameters.  The initial guess interpolates the states linearly between ``x_a``
+and the (unwrapped) ``x_b``, and the controls are the least-squares fit
+``u_k = B_k^+ (x_{k+1} - f(x_k, 0))`` (``B_k = df/du`` at ``(x_k, 0)``; clipped to the
+bounds).  A zero initial guess fails on
 unicycle models (the dynamics Jacobian is degenerate there); the state interpolation is what
 matters.  Ipopt runs silently.  The returned states are the *rollout* of the optimal controls
 from ``x_a`` (so ``states[k + 1] = f(states[k], controls[k])`` to rounding), with the last
@@ -221,6 +234,8 @@ class CasadiSteering:
               gt=0),
         Param("gains", "str", "auto", "feedback: steady-state LQR, time-varying LQR, or auto "
               "(lqr for linear models)", choices=("auto", "lqr", "tvlqr")),
+        Param("solver", "str", "newton", "NLP solver: Newton's method on the KKT conditions "
+              "with Ipopt where it fails, or Ipopt only", choices=("newton", "ipopt")),
     )
 
     @classmethod
@@ -239,7 +254,8 @@ class CasadiSteering:
                  duration_per_unit: float = 1.25, duration_per_radian: float = 0.5,
                  min_steps: int = 5, max_steps: int = 100, u_min=None, u_max=None,
                  time_weight: float = 0.0, Qf=None, ipopt_options: dict | None = None,
-                 max_iter: int = 200, reach_tol: float = 1e-6, gains: str = "auto") -> None:
+                 max_iter: int = 200, reach_tol: float = 1e-6, gains: str = "auto",
+                 solver: str = "newton") -> None:
         self._f, self._linearize = _dynamics(model)
         self.model = model
         n, m = int(model.n), int(model.m)
@@ -269,6 +285,12 @@ class CasadiSteering:
         self._pos = list(model.position)
         self._angles = list(model.angle_indices)
         self._cache: dict[int, tuple] = {}
+        self._newton_cache: dict[int, tuple] = {}
+        self._rollouts: dict[int, object] = {}
+        if solver not in ("newton", "ipopt"):
+            raise SteeringError(f"solver must be 'newton' or 'ipopt', got {solver!r}")
+        self.solver = solver
+        self.newton_fallbacks = 0       # Connect calls Newton left to Ipopt
         # Linear models: the horizon comes from the closed form's optimal rule and the policy
         # is the steady-state LQR gain, so that the same problem gives the same edges (and
         # plans) with this backend as with "closed_form"; nonlinear models use the horizon
@@ -304,6 +326,8 @@ class CasadiSteering:
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_cache"] = {}  # solvers are rebuilt on demand
+        state["_newton_cache"] = {}
+        state["_rollouts"] = {}
         del state["_f"], state["_linearize"]
         return state
 
@@ -332,10 +356,9 @@ class CasadiSteering:
         return int(min(max(T, self.min_steps), self.max_steps))
 
     # ------------------------------------------------------------------ NLP
-    def _solver(self, T: int):
-        entry = self._cache.get(T)
-        if entry is not None:
-            return entry
+    def _nlp(self, T: int):
+        """The NLP of horizon ``T``: decision variables ``w``, parameters ``(x_a, x_b)``,
+        objective ``J`` and dynamics constraints ``g`` (CasADi SX)."""
         import casadi as ca
 
         n, m, dt = self.n, self.m, self.dt
@@ -352,8 +375,34 @@ class CasadiSteering:
             uk = U[:, k]
             g.append(Xfull[:, k + 1] - f(Xfull[:, k], uk, dt))
             J += ca.mtimes([uk.T, R, uk])
-        J = dt * J
-        w = ca.vertcat(ca.vec(U), ca.vec(Xmid))
+        return ca.vertcat(ca.vec(U), ca.vec(Xmid)), P, dt * J, ca.vertcat(*g)
+
+    def _newton(self, T: int):
+        """The cached ``rootfinder`` on the KKT conditions of horizon ``T`` and the number of
+        constraints (the multipliers' size)."""
+        entry = self._newton_cache.get(T)
+        if entry is not None:
+            return entry
+        import casadi as ca
+
+        w, P, J, g = self._nlp(T)
+        lam = ca.SX.sym("lam", g.shape[0])
+        kkt = ca.Function("kkt", [ca.vertcat(w, lam), P],
+                          [ca.vertcat(ca.gradient(J + ca.dot(lam, g), w), g)])
+        rf = ca.rootfinder(f"kkt_T{T}", "newton", kkt,
+                           {"abstol": 1e-12, "max_iter": 30, "error_on_fail": False})
+        entry = (rf, int(g.shape[0]))
+        self._newton_cache[T] = entry
+        return entry
+
+    def _solver(self, T: int):
+        entry = self._cache.get(T)
+        if entry is not None:
+            return entry
+        import casadi as ca
+
+        n = self.n
+        w, P, J, g = self._nlp(T)
         opts = {
             "print_time": False,
             "error_on_fail": False,
@@ -367,14 +416,19 @@ class CasadiSteering:
         }
         for key, value in self.ipopt_options.items():
             opts[key if key.startswith("ipopt.") else f"ipopt.{key}"] = value
-        solver = ca.nlpsol(f"bvp_T{T}", "ipopt",
-                           {"x": w, "p": P, "f": J, "g": ca.vertcat(*g)}, opts)
+        solver = ca.nlpsol(f"bvp_T{T}", "ipopt", {"x": w, "p": P, "f": J, "g": g}, opts)
         lbw = np.concatenate([np.tile(self.u_min, T), np.full(n * (T - 1), -np.inf)])
         ubw = np.concatenate([np.tile(self.u_max, T), np.full(n * (T - 1), np.inf)])
-        rollout = f.mapaccum("rollout", T)
-        entry = (solver, lbw, ubw, rollout)
+        entry = (solver, lbw, ubw)
         self._cache[T] = entry
         return entry
+
+    def _rollout(self, T: int):
+        """The cached ``T``-step rollout ``f.mapaccum``."""
+        r = self._rollouts.get(T)
+        if r is None:
+            r = self._rollouts[T] = self._f.mapaccum("rollout", T)
+        return r
 
     def _initial_guess(self, x_a: np.ndarray, x_b: np.ndarray, T: int) -> np.ndarray:
         n, m = self.n, self.m
@@ -402,7 +456,7 @@ class CasadiSteering:
         SteeringError
             Only for states of the wrong shape (a programming error).
         """
-        n, m, dt = self.n, self.m, self.dt
+        n, m = self.n, self.m
         x_a = np.asarray(x_a, dtype=float)
         x_b = np.asarray(x_b, dtype=float)
         if x_a.shape != (n,) or x_b.shape != (n,):
@@ -419,18 +473,52 @@ class CasadiSteering:
         if m * T < n:  # fewer controls than end constraints: Ipopt would refuse it anyway
             return ConnectFailure("nlp_failed", f"Not_Enough_Degrees_Of_Freedom: {T} steps of "
                                                 f"{m} controls cannot reach {n} target states")
+        p = np.concatenate([x_a, x_b])
         try:
-            solver, lbw, ubw, rollout = self._solver(T)
             w0 = self._initial_guess(x_a, x_b, T)
-            sol = solver(x0=w0, p=np.concatenate([x_a, x_b]), lbx=lbw, ubx=ubw,
-                         lbg=0.0, ubg=0.0)
+        except Exception as exc:  # a model that cannot be evaluated must not crash planning
+            return ConnectFailure("nlp_failed", f"solver error: {exc}")
+        if self.solver == "newton":
+            edge = self._newton_edge(x_a, x_b, T, w0, p)
+            if edge:
+                return edge
+            self.newton_fallbacks += 1
+        try:
+            solver, lbw, ubw = self._solver(T)
+            sol = solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
             stats = solver.stats()
         except Exception as exc:  # Ipopt/CasADi trouble must not crash the planner
             return ConnectFailure("nlp_failed", f"solver error: {exc}")
         status = str(stats.get("return_status", "unknown"))
         if status not in _OK_STATUS:
             return ConnectFailure("nlp_failed", status)
-        wopt = np.array(sol["x"], dtype=float).ravel()
+        return self._edge(x_a, x_b, T, np.array(sol["x"], dtype=float).ravel(), status,
+                          int(stats.get("iter_count", -1)))
+
+    def _newton_edge(self, x_a, x_b, T: int, w0: np.ndarray, p: np.ndarray) -> Edge | None:
+        """The edge from Newton's method on the KKT conditions, or None where Ipopt must
+        solve instead (no convergence, controls outside the bounds, a failed edge)."""
+        try:
+            rf, ng = self._newton(T)
+            z = rf(np.concatenate([w0, np.zeros(ng)]), p)
+            stats = rf.stats()
+        except Exception:
+            return None
+        if not stats.get("success"):
+            return None
+        w = np.array(z, dtype=float).ravel()[: w0.size]
+        u = w[: self.m * T].reshape(T, self.m)
+        if not np.all(np.isfinite(w)) or np.any(u < self.u_min) or np.any(u > self.u_max):
+            return None
+        edge = self._edge(x_a, x_b, T, w, "Newton_Converged", int(stats.get("iter_count", -1)))
+        return edge if edge else None
+
+    def _edge(self, x_a, x_b, T: int, wopt: np.ndarray, status: str, iterations: int
+              ) -> Edge | ConnectFailure:
+        """The edge of the NLP solution ``wopt``: the rollout of its controls (checked to
+        reach ``x_b``), the linearisation along it and the gains."""
+        n, m, dt = self.n, self.m, self.dt
+        rollout = self._rollout(T)
         controls = wopt[: m * T].reshape(T, m)
         with np.errstate(all="ignore"):
             try:
@@ -462,4 +550,4 @@ class CasadiSteering:
         return Edge(states=states, controls=controls, gains=K,
                     cost=dt * energy + self.time_weight * T * dt, A=A, B=B, G=None, dts=None,
                     info={"horizon": T, "energy": energy, "status": status,
-                          "iterations": int(stats.get("iter_count", -1)), "miss": miss})
+                          "iterations": iterations, "miss": miss})

@@ -381,6 +381,9 @@ def _closed_loop_radius(edge) -> float:
     return float(np.abs(np.linalg.eigvals(Phi)).max())
 
 
+_SOLVED = ("Newton_Converged", "Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
 def _check_edge(model, backend, edge, x_a, x_b):
     assert isinstance(edge, Edge) and edge
     T = edge.steps
@@ -407,14 +410,14 @@ def _check_edge(model, backend, edge, x_a, x_b):
     cost = model.dt * sum(float(u @ R @ u) for u in edge.controls)
     assert edge.cost == pytest.approx(cost, rel=1e-12, abs=1e-14)
     if backend.gains == "lqr":
-        assert edge.info["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        assert edge.info["status"] in _SOLVED
         return
     # linearisation along the nominal, gains from the TV-LQR recursion
     A, B = model.linearize(edge.states[:-1], edge.controls)
     np.testing.assert_allclose(edge.A, A, atol=1e-12)
     np.testing.assert_allclose(edge.B, B, atol=1e-12)
     np.testing.assert_allclose(edge.gains, tv_lqr(A, B, backend.Q, backend.R), atol=1e-10)
-    assert edge.info["status"] in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert edge.info["status"] in _SOLVED
 
 
 def test_casadi_unicycle_edges():
@@ -507,11 +510,50 @@ def test_casadi_infeasible_and_bad_inputs_fail_softly():
         ok.connect([0.0, 0.0], [1.0, 0.5, 0.0, 0.0])
 
 
+def test_newton_and_ipopt_agree_and_bounds_go_to_ipopt():
+    """Newton's method on the KKT conditions against Ipopt from the same initial guess, on
+    random unicycle and car pairs: where Newton converges its edge passes the same checks
+    and, but for another local minimum now and then, is Ipopt's to ~1e-9; with control
+    bounds that Newton's controls would break, Ipopt solves and the bounds hold."""
+    problem, method = load_problem(CAR_TOML)
+    cases = [(unicycle(), {}), (problem.model, {})]
+    for model, kw in cases:
+        newton = steering.get_backend("casadi", model=model, **kw)
+        ipopt = steering.get_backend("casadi", model=model, solver="ipopt", **kw)
+        assert newton.solver == "newton" and ipopt.solver == "ipopt"
+        rng = np.random.default_rng(3)
+        same = converged = 0
+        for _ in range(20):
+            x_a = np.r_[rng.uniform(0, 10, 2), rng.uniform(-np.pi, np.pi),
+                        rng.uniform(0.8, 1.2, model.n - 3)]
+            x_b = np.r_[x_a[:2] + rng.uniform(-2.5, 2.5, 2), rng.uniform(-np.pi, np.pi),
+                        rng.uniform(0.8, 1.2, model.n - 3)]
+            a, b = newton.connect(x_a, x_b), ipopt.connect(x_a, x_b)
+            assert b and b.info["status"] in _SOLVED[1:]
+            if a.info["status"] == "Newton_Converged":
+                converged += 1
+                _check_edge(model, newton, a, x_a, x_b)
+                same += np.abs(a.controls - b.controls).max() < 1e-7
+        # (these pairs turn by up to pi: Newton converges on 9 and 18 of the 20; on the
+        # planner's own Connect calls of the suite files, 81-98 %)
+        assert converged >= 8 and same >= converged - 2
+        assert newton.newton_fallbacks == 20 - converged
+    sym = di_symbolic()
+    free = steering.get_backend("casadi", model=sym, horizon=20)
+    edge = free.connect([0.0, 0.0, 0.0, 0.0], [1.0, 0.5, 0.0, 0.0])
+    assert edge.info["status"] == "Newton_Converged" and np.abs(edge.controls).max() > 1.4
+    tight = steering.get_backend("casadi", model=sym, horizon=20, u_min=-1.2, u_max=1.2)
+    edge = tight.connect([0.0, 0.0, 0.0, 0.0], [1.0, 0.5, 0.0, 0.0])
+    assert edge and edge.info["status"] in _SOLVED[1:] and tight.newton_fallbacks == 1
+    assert np.abs(edge.controls).max() <= 1.2 + 1e-8
+
+
 def test_casadi_options_are_validated():
     sym = unicycle()
     for bad in ({"horizon": 0}, {"horizon": 3, "T": 4}, {"u_min": 1.0, "u_max": 0.0},
                 {"R": -1.0}, {"Q": [1.0, 2.0]}, {"duration_per_unit": -1.0},
-                {"min_steps": 10, "max_steps": 5}, {"ipopt_options": 3}):
+                {"min_steps": 10, "max_steps": 5}, {"ipopt_options": 3},
+                {"solver": "sqp"}):
         with pytest.raises(SteeringError):
             steering.get_backend("casadi", model=sym, **bad)
     with pytest.raises(SteeringError, match="steering.speed: unknown key"):
