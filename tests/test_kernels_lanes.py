@@ -232,3 +232,42 @@ def test_planner_decisions_identical_with_lane_and_scalar_kernels(monkeypatch):
     assert lanes.best_cost == scalar.best_cost
     assert np.array_equal(lanes.path.states, scalar.path.states)
     assert np.array_equal(lanes.path.P, scalar.path.P)
+
+
+def _tv_case(n, rng, N=40, T=12, E=7):
+    M = rng.normal(size=(N, n, n))
+    P0 = M @ np.swapaxes(M, 1, 2) * 0.01 + np.eye(n) * 0.01
+    A = np.eye(n) + 0.05 * rng.normal(size=(E, T, n, n))
+    GG = np.broadcast_to(np.eye(n) * 1e-4, (E, T, n, n)).copy()
+    KRK = np.broadcast_to(np.eye(n) * 0.1, (E, T, n, n)).copy()
+    depth = rng.uniform(0.0, 0.3, (N, T + 1))
+    noise = np.where(rng.random((N, T + 1)) < 0.5, 1e-4, 0.25)
+    return (P0, 0.5 * P0, rng.integers(1, T + 1, N).astype(np.int64), noise, depth,
+            np.full(N, 0.25), A, 0.9 * A, GG, KRK, rng.integers(0, E, N).astype(np.int64))
+
+
+@pytest.mark.parametrize("n", [3, 4])
+@pytest.mark.parametrize("margin", [False, True])
+def test_time_varying_kernels_for_fixed_n_equal_the_generic_kernel(n, margin):
+    """The constant-``n`` time-varying recursions (n = 3: Dubins, unicycles; n = 4: cars)
+    and the 3-entry-marginal ones (n = 3: a Dubins robot with a footprint; n = 6: the 3-D
+    double integrator) compute what the generic kernel does, bit for bit, with and without
+    the sensing-margin rule."""
+    if kernels._off() or kernels._propagate_tv_jit is None:
+        pytest.skip("compiled kernels are off")
+    rng = np.random.default_rng(n + 10 * margin)
+    P0, Pt0, T, noise, depth, out_var, A, Acl, GG, KRK, eidx = _tv_case(n, rng)
+    args = (P0, Pt0, T, noise, depth, out_var, 1.0, margin, np.arange(2, dtype=np.int64),
+            A, Acl, GG, KRK, eidx)
+    for a, b in zip(kernels._propagate_tv_jit(*args), kernels._propagate_tv_by_n[n](*args),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    m = {3: 3, 4: 6}[n]
+    P0, Pt0, T, noise, depth, out_var, A, Acl, GG, KRK, eidx = _tv_case(m, rng)
+    for tv, dpos in ((True, 2 if m == 3 else 3), (False, 3)):
+        S = (A, Acl, GG, KRK) if tv else tuple(X[:1, :1] for X in (A, Acl, GG, KRK))
+        args = (P0, Pt0, T, noise, depth, out_var, 1.0, margin,
+                np.arange(3, dtype=np.int64), *S, eidx if tv else 0 * eidx, tv, dpos)
+        for a, b in zip(kernels._propagate3_jit(*args), kernels._propagate3_by_n[m](*args),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)

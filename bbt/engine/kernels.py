@@ -554,9 +554,25 @@ def _propagate_tv(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margi
                                use_margin, marg, A, Acl, GG, KRK, eidx, P0.shape[1], 2, True, 2)
 
 
+def _propagate_tv3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                   A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
+    """:func:`_propagate_tv` compiled for n = 3 (Dubins, unicycles): constant loop bounds,
+    as :func:`_propagate_ti4`; the same operations in the same order, so the same results."""
+    return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                               use_margin, marg, A, Acl, GG, KRK, eidx, 3, 2, True, 2)
+
+
+def _propagate_tv4(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                   A, Acl, GG, KRK, eidx):  # pragma: no cover - compiled
+    """:func:`_propagate_tv` compiled for n = 4 (cars with a speed state)."""
+    return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                               use_margin, marg, A, Acl, GG, KRK, eidx, 4, 2, True, 2)
+
+
 _propagate_ti_jit = _njit(_propagate_ti)
 _propagate_ti4_jit = _njit(_propagate_ti4)
 _propagate_tv_jit = _njit(_propagate_tv)
+_propagate_tv_by_n = {3: _njit(_propagate_tv3), 4: _njit(_propagate_tv4)}
 # The generated lane-parallel recursions by state dimension.  ``error_model="numpy"``
 # (division by zero gives inf instead of raising) lets LLVM vectorise their divisions; the
 # scalar kernel never divides by zero either (its pivots are checked positive first).
@@ -640,7 +656,8 @@ def propagate_time_varying(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, 
     without Numba."""
     if _off() or _propagate_tv_jit is None:
         return None
-    return _run_propagate(_propagate_tv_jit, P0, Pt0, T, noise_var, depth, out_var,
+    run = _propagate_tv_by_n.get(P0.shape[1]) or _propagate_tv_jit
+    return _run_propagate(run, P0, Pt0, T, noise_var, depth, out_var,
                           margin_sigma, pos, A, Acl, GG, KRK, eidx)
 
 
@@ -1534,11 +1551,17 @@ def _compile_all() -> None:
     _mc_tail_counts_jit(z, z, z + 1, z, z + 1, np.zeros(1, np.int64), np.ones(1, np.int64),
                         z, z, -1.0, 2.0, -1.0, 2.0, box, np.zeros((0, 4)),
                         np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0), 0.0)
-    for kernel, d in ((_propagate_ti_jit, 2), (_propagate_ti4_jit, 4), (_propagate_tv_jit, 3)):
+    for kernel, d in ((_propagate_ti_jit, 2), (_propagate_ti4_jit, 4), (_propagate_tv_jit, 3),
+                      *((k, n) for n, k in _propagate_tv_by_n.items())):
         e = np.eye(d)[None]
         e4 = e[None]
         kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
                1.0, True, np.arange(2), e4, e4, e4, e4, np.zeros(1, np.int64))
+    for kernel, d in ((_propagate3_jit, 4), *((k, n) for n, k in _propagate3_by_n.items())):
+        e = np.eye(d)[None]
+        e4 = e[None]
+        kernel(e, 0.5 * e, np.ones(1, np.int64), np.ones((1, 2)), np.ones((1, 2)), np.ones(1),
+               1.0, True, np.arange(3), e4, e4, e4, e4, np.zeros(1, np.int64), True, 2)
     for d, kernel in _lanes_jit.items():
         e = np.eye(d)[None]
         e4 = e[None]
@@ -1745,7 +1768,23 @@ def _propagate3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin,
                                dpos)
 
 
+def _propagate3_n3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                   A, Acl, GG, KRK, eidx, tv, dpos):  # pragma: no cover - compiled
+    """:func:`_propagate3` for n = 3 (a Dubins robot with a footprint): constant loop
+    bounds, the same operations in the same order."""
+    return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                               use_margin, marg, A, Acl, GG, KRK, eidx, 3, 3, tv, dpos)
+
+
+def _propagate3_n6(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, use_margin, marg,
+                   A, Acl, GG, KRK, eidx, tv, dpos):  # pragma: no cover - compiled
+    """:func:`_propagate3` for n = 6 (the 3-D double integrator)."""
+    return _propagate_core_jit(P0, Pt0, T, noise_var, depth, out_var, margin_sigma,
+                               use_margin, marg, A, Acl, GG, KRK, eidx, 6, 3, tv, dpos)
+
+
 _propagate3_jit = _njit(_propagate3)
+_propagate3_by_n = {3: _njit(_propagate3_n3), 6: _njit(_propagate3_n6)}
 
 
 def propagate_marginal3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, marg,
@@ -1766,7 +1805,8 @@ def propagate_marginal3(P0, Pt0, T, noise_var, depth, out_var, margin_sigma, mar
     if depth is None:
         depth = np.zeros((N, noise_var.shape[1]))
         out_var = np.zeros(N)
-    return _propagate3_jit(
+    run = _propagate3_by_n.get(n) or _propagate3_jit
+    return run(
         np.ascontiguousarray(P0, dtype=float), np.ascontiguousarray(Pt0, dtype=float),
         np.asarray(T, dtype=np.int64), np.ascontiguousarray(noise_var, dtype=float),
         np.ascontiguousarray(depth, dtype=float),
