@@ -162,7 +162,7 @@ def _dynamics(model):
 
 
 class CasadiSteering:
-    """Connect backend for symbolic models: an Ipopt boundary-value solve + TV-LQR gains.
+    """Connect backend for symbolic models: a boundary-value solve (Newton, Ipopt) + TV-LQR.
 
     Parameters
     ----------
@@ -196,6 +196,11 @@ class CasadiSteering:
         Ipopt iteration limit (default 200).
     reach_tol : float
         Largest accepted miss of the target by the rollout (default 1e-6, infinity norm).
+    gains : {"auto", "lqr", "tvlqr"}
+        See the attribute below.
+    solver : {"newton", "ipopt"}
+        Newton's method on the KKT conditions first, Ipopt where it fails (default), or
+        Ipopt only (see the module docstring).
 
     Attributes
     ----------
