@@ -29,7 +29,7 @@ def stopping_loop_counts():
 
 def pytest_sessionstart(session):
     """Compile (or load) the Numba kernels before any test captures output: on a fresh
-    machine the first warm-up prints its one-line notice and takes 30-40 s, which must
+    machine the first warm-up prints its one-line notice and takes about a minute, which must
     not land in a test that checks what the CLI writes to stderr."""
     from bbt.engine import kernels
 

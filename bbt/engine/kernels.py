@@ -1356,7 +1356,7 @@ def warm_up() -> None:
         import sys
 
         print("bbt: compiling the numerical kernels once (the first run after installing or "
-              "updating bbt; 30-40 s on two cores; later runs load them from the cache)",
+              "updating bbt; about a minute; later runs load them from the cache)",
               file=sys.stderr, flush=True)
     _compile_all()
     if stamp is not None:
