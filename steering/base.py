@@ -20,6 +20,7 @@ import numpy as np
 
 from bbt.base.errors import SteeringError
 from bbt.base.protocols import Capability
+from bbt.base.records import frozen_new
 
 __all__ = ["Edge", "ConnectFailure", "SteeringError", "Capability", "weight_matrix"]
 
@@ -64,10 +65,8 @@ class Edge:
         """``Edge(states, controls, gains, cost, info=info)`` of a model whose constant
         matrices apply (``A = B = G = dts = None``), without the frozen dataclass's
         per-field ``__setattr__`` (backends make one per Connect): the same object."""
-        obj = object.__new__(cls)
-        obj.__dict__.update(states=states, controls=controls, gains=gains, cost=cost,
-                            A=None, B=None, G=None, dts=None, info=info)
-        return obj
+        return frozen_new(cls, dict(states=states, controls=controls, gains=gains, cost=cost,
+                                    A=None, B=None, G=None, dts=None, info=info))
 
     @property
     def steps(self) -> int:

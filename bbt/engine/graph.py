@@ -28,6 +28,7 @@ from itertools import accumulate
 import numpy as np
 
 from bbt.base.protocols import Capability
+from bbt.base.records import frozen_new
 from bbt.engine import instrument as _instr
 from bbt.engine.footprint import collision_coords
 from bbt.engine.geometry import wrap_angle
@@ -49,9 +50,8 @@ class GraphEdge:
     def make(cls, id: int, source: int, target: int, edge, data: EdgeData) -> GraphEdge:
         """``GraphEdge(...)`` without the frozen dataclass's per-field ``__setattr__`` (the
         graph makes one per edge): the same object."""
-        obj = object.__new__(cls)
-        obj.__dict__.update(id=id, source=source, target=target, edge=edge, data=data)
-        return obj
+        return frozen_new(cls, dict(id=id, source=source, target=target, edge=edge,
+                                    data=data))
 
 
 class Sampler:

@@ -53,6 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bbt.base.records import frozen_new
 from bbt.engine import instrument as _instr
 from bbt.engine import kernels as _kernels
 from bbt.engine.sensing import available_rows, masked
@@ -119,10 +120,7 @@ def make_edge_data(**fields) -> EdgeData:
         if missing or not _EDGE_FIELDS.issuperset(fields):
             return EdgeData(**fields)       # let the dataclass report the error
         _EDGE_KEYS_OK.add(keys)
-    obj = object.__new__(EdgeData)
-    obj.__dict__.update(_EDGE_DEFAULTS)
-    obj.__dict__.update(fields)
-    return obj
+    return frozen_new(EdgeData, _EDGE_DEFAULTS, fields)
 
 
 @dataclass
